@@ -1,0 +1,155 @@
+"""``jaxmarl-lab``: the command line.
+
+    jaxmarl-lab list
+    jaxmarl-lab train CONFIG [key=value ...]
+    jaxmarl-lab train --resume RUN_DIR [run.key=value ...]
+    jaxmarl-lab evaluate RUN_DIR [--episodes N]
+    jaxmarl-lab reproduce NAME [--runs N] [--out DIR]
+    jaxmarl-lab bench [--quick] [--json FILE]
+
+Bad input (config, overrides, paths) prints one ``error:`` line and exits 2 without a
+traceback, before anything is written. A run stopped by a non-finite value exits 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own errors: one line, exit 2, like ours
+        raise ConfigError(message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="jaxmarl-lab", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="list envs, learners, reproductions and configs")
+
+    train = sub.add_parser("train", help="train from a config file, or resume a run")
+    train.add_argument("config", nargs="?", help="YAML config file")
+    train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. run.num_runs=4")
+    train.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ev = sub.add_parser("evaluate", help="greedy evaluation of a run's latest checkpoint")
+    ev.add_argument("run_dir")
+    ev.add_argument("--episodes", type=_positive_int, default=100)
+    ev.add_argument("--max-steps", type=_positive_int, default=None)
+
+    rep = sub.add_parser("reproduce", help="reproduce a paper's tables and figures")
+    rep.add_argument("name")
+    rep.add_argument("--runs", type=_positive_int, default=None, help="independent runs")
+    rep.add_argument("--out", default="runs", help="root directory for the outputs")
+    rep.add_argument("--quiet", action="store_true")
+
+    bench = sub.add_parser("bench", help="throughput benchmarks")
+    bench.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
+    bench.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    return parser
+
+
+def _cmd_list(args) -> int:
+    from jaxmarl_lab.core.registry import env_spec, learner_spec, list_envs, list_learners
+    from jaxmarl_lab.experiments.reproductions import REPRODUCTIONS
+
+    print("envs:")
+    for name in list_envs():
+        print(f"  {name:24s} {env_spec(name).description}")
+    print("learners:")
+    for name in list_learners():
+        print(f"  {name:24s} {learner_spec(name).description}")
+    print("reproductions:")
+    for name, rep in REPRODUCTIONS.items():
+        print(f"  {name:24s} {rep.description}")
+    configs = sorted(Path("configs").glob("*.yaml")) if Path("configs").is_dir() else []
+    if configs:
+        print("configs:")
+        for path in configs:
+            print(f"  {path}")
+    return 0
+
+
+def _cmd_train(args) -> int:
+    from jaxmarl_lab.core.config import load_config
+    from jaxmarl_lab.core.runner import load_run_config, new_run_dir, remove_partial, train
+
+    if args.resume:
+        overrides = ([args.config] if args.config else []) + args.overrides
+        cfg, _ = load_run_config(args.resume, overrides)
+        result = train(cfg, Path(args.resume), resume=True, quiet=args.quiet)
+    else:
+        if not args.config:
+            raise ConfigError("train needs a CONFIG file or --resume RUN_DIR")
+        cfg = load_config(args.config, args.overrides)
+        run_dir = new_run_dir(cfg)
+        try:
+            result = train(cfg, run_dir, quiet=args.quiet)
+        except ConfigError:
+            remove_partial(run_dir)
+            raise
+    print(json.dumps({k: v for k, v in result.summary.items() if not isinstance(v, list | dict)}))
+    print(f"run directory: {result.run_dir}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    from jaxmarl_lab.experiments.evaluate import evaluate
+
+    result = evaluate(args.run_dir, episodes=args.episodes, max_steps=args.max_steps)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from jaxmarl_lab.experiments.reproductions import get
+
+    rep = get(args.name)
+    out = rep.run(runs=args.runs, out_root=Path(args.out), quiet=args.quiet)
+    print(f"outputs: {out}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from jaxmarl_lab.experiments.bench import run_bench
+
+    run_bench(quick=args.quick, json_path=args.json)
+    return 0
+
+
+COMMANDS = {"list": _cmd_list, "train": _cmd_train, "evaluate": _cmd_evaluate,
+            "reproduce": _cmd_reproduce, "bench": _cmd_bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except NonFiniteError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("interrupted: resume with jaxmarl-lab train --resume RUN_DIR", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

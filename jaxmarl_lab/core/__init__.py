@@ -1,0 +1,1 @@
+"""Core runtime: env API and wrappers, spaces, registries, config, runner, checkpoints."""

@@ -1,0 +1,209 @@
+"""Experiment configs: YAML files, a typed schema, CLI overrides and one-sentence errors.
+
+A config has four sections::
+
+    experiment: gridworld_cq_lambda     # names the run directory runs/<experiment>/...
+    env:     {id: gridworld, ...}       # options of that env (see its options model)
+    learner: {id: cq_lambda, ...}       # options of that learner
+    run:     {num_runs: 16, ...}        # RunConfig: seeds, chunks, checkpoints, output
+
+Each section is validated by a pydantic model with ``extra="forbid"``; the env and learner
+sections by the models their registry entries name. Every failure becomes one
+:class:`ConfigError` sentence naming the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from jaxmarl_lab.core.errors import ConfigError, did_you_mean
+
+
+class Options(BaseModel):
+    """Base of every options model: unknown keys are errors, values are checked on assign."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True)
+
+
+class RunConfig(Options):
+    """How the host loop runs a training job; none of these change array shapes."""
+
+    seed: int = Field(0, ge=0, description="base seed; run i uses fold_in(PRNGKey(seed), i)")
+    num_runs: int = Field(16, ge=1, description="independent runs vmapped in one program")
+    checkpoint_every: int = Field(10, ge=1, description="save a checkpoint every K chunks")
+    max_to_keep: int = Field(3, ge=1, description="checkpoints kept on disk")
+    max_chunks: int | None = Field(None, ge=1, description="stop after this many chunks")
+    out_dir: str = Field("runs", min_length=1, description="root of run directories")
+    name: str | None = Field(None, min_length=1, description="run directory name (default: time)")
+    tensorboard: bool = Field(False, description="also write TensorBoard events")
+    progress: bool = Field(True, description="show a progress bar")
+
+
+class ExperimentConfig(Options):
+    experiment: str = Field(min_length=1)
+    env: dict[str, Any]
+    learner: dict[str, Any]
+    run: RunConfig = Field(default_factory=RunConfig)
+
+
+def _describe(err: dict, prefix: str, model: type[BaseModel]) -> str:
+    loc = [str(p) for p in err["loc"]]
+    key = ".".join([prefix, *loc] if prefix else loc)
+    if err["type"] == "extra_forbidden":
+        allowed = _fields_at(model, loc[:-1])
+        hint = did_you_mean(loc[-1], allowed) if allowed else ""
+        return f"unknown key {key!r}" + (f"; {hint}" if hint else "")
+    if err["type"] == "missing":
+        return f"missing required key {key!r}"
+    value = err.get("input")
+    msg = err["msg"][0].lower() + err["msg"][1:]
+    msg = msg.removeprefix("value error, ")
+    return f"{key} = {value!r} is not allowed: {msg}"
+
+
+def _fields_at(model: type[BaseModel], loc: list[str]) -> list[str]:
+    for part in loc:
+        field = model.model_fields.get(part)
+        ann = getattr(field, "annotation", None)
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return []
+        model = ann
+    names = []
+    for name, field in model.model_fields.items():
+        names.append(field.alias or name)
+    return names
+
+
+def validate_model(model: type[BaseModel], data: Any, prefix: str = "") -> Any:
+    """``model(**data)`` with the first error turned into a one-sentence ConfigError."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'} must be a mapping of keys to values, got {data!r}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc.errors()[0], prefix, model)) from None
+
+
+def parse_overrides(items: list[str]) -> list[tuple[list[str], Any]]:
+    """``["learner.gamma=0.9", "run.name=x"]`` -> ``[(["learner", "gamma"], 0.9), ...]``."""
+    out = []
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"override {item!r} is not of the form a.b=value")
+        try:
+            value = yaml.safe_load(raw) if raw != "" else None
+        except yaml.YAMLError:
+            raise ConfigError(f"override {item!r} has a value that is not valid YAML") from None
+        out.append((key.split("."), value))
+    return out
+
+
+def apply_overrides(data: dict, overrides: list[tuple[list[str], Any]]) -> dict:
+    data = copy.deepcopy(data)
+    for path, value in overrides:
+        node = data
+        for part in path[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise ConfigError(f"override {'.'.join(path)!r}: {part!r} is not a section")
+            node = child
+        node[path[-1]] = value
+    return data
+
+
+def read_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist or is not a file")
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML{where}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {str(path)!r} must hold a mapping, got {type(data).__name__}")
+    return data
+
+
+class Resolved:
+    """A validated experiment: the raw dict plus the typed env, learner and run options."""
+
+    def __init__(self, data: dict):
+        from jaxmarl_lab.core.registry import env_spec, learner_spec
+
+        top = validate_model(ExperimentConfig, data)
+        env_data = dict(top.env)
+        learner_data = dict(top.learner)
+        if "id" not in env_data:
+            raise ConfigError("missing required key 'env.id'")
+        if "id" not in learner_data:
+            raise ConfigError("missing required key 'learner.id'")
+        self.env_spec = env_spec(str(env_data.pop("id")))
+        self.learner_spec = learner_spec(str(learner_data.pop("id")))
+        self.env_options = validate_model(self.env_spec.options, env_data, "env")
+        self.learner_options = validate_model(self.learner_spec.options, learner_data, "learner")
+        self.run = top.run
+        self.experiment = top.experiment
+        # The resolved dict: every default filled in, ready to be written to config.yaml.
+        self.data = {
+            "experiment": self.experiment,
+            "env": {"id": self.env_spec.id, **self.env_options.model_dump(by_alias=True)},
+            "learner": {
+                "id": self.learner_spec.id,
+                **self.learner_options.model_dump(by_alias=True),
+            },
+            "run": self.run.model_dump(),
+        }
+        check = getattr(self.learner_spec.learner, "check_options", None)
+        if check is not None:
+            check(self.env_options, self.learner_options)
+
+    def build_env(self):
+        return self.env_spec.build(self.env_options)
+
+
+def load_config(path: str | Path, overrides: list[str] | tuple = ()) -> Resolved:
+    return Resolved(apply_overrides(read_yaml(path), parse_overrides(list(overrides))))
+
+
+def shape_keys_differ(old: dict, new: dict, allowed_sections=("run",)) -> list[str]:
+    """Keys outside ``allowed_sections`` whose values differ between two resolved configs."""
+    diffs = []
+
+    def walk(a, b, path):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                walk(a.get(k), b.get(k), [*path, k])
+        elif a != b and (not path or path[0] not in allowed_sections):
+            diffs.append(".".join(path))
+
+    walk(old, new, [])
+    return diffs
+
+
+__all__ = [
+    "ConfigError",
+    "ExperimentConfig",
+    "Options",
+    "Resolved",
+    "RunConfig",
+    "apply_overrides",
+    "load_config",
+    "parse_overrides",
+    "read_yaml",
+    "shape_keys_differ",
+    "validate_model",
+]

@@ -1,0 +1,30 @@
+"""Errors users see. Each carries one sentence: the key, the value and what is allowed."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+
+
+class ConfigError(ValueError):
+    """Bad user input (config, CLI argument, file). The CLI prints it as one line and exits 2."""
+
+
+class NonFiniteError(RuntimeError):
+    """A training metric or parameter became NaN or inf."""
+
+    def __init__(self, run: int, step: int, name: str, chunk: int):
+        self.run, self.step, self.name, self.chunk = run, step, name, chunk
+        super().__init__(
+            f"non-finite value in '{name}' of run {run} at env step {step} (chunk {chunk}); "
+            "training stopped and the last good checkpoint was kept"
+        )
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """' (did you mean 'x' or 'y'?)' for the closest choices, or a list of all when none is close."""
+    choices = sorted(choices)
+    close = difflib.get_close_matches(name, choices, n=3, cutoff=0.5)
+    if close:
+        return "did you mean " + " or ".join(repr(c) for c in close) + "?"
+    return "allowed: " + ", ".join(repr(c) for c in choices)

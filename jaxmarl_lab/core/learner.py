@@ -1,0 +1,36 @@
+"""The learner interface every algorithm implements.
+
+A learner is a stateless object; everything that changes lives in its ``TrainState`` pytree,
+whose static fields (pytree_node=False) carry the env and the learner's static options, so
+``train_chunk`` needs nothing but the state and jit caches on its structure. Many runs are
+one leading run axis on the state: the runner vmaps ``init`` over keys (and traced
+hyperparameters) and ``train_chunk`` over that axis.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import jax
+
+
+class Learner(Protocol):
+    #: what the progress bar counts (for example "episodes")
+    unit: str
+
+    def init(self, key: jax.Array, env: Any, params: Any, config: Any, hyper: Any = None) -> Any:
+        """A fresh TrainState for one run (``hyper`` overrides the traced hyperparameters)."""
+
+    def train_chunk(self, state: Any) -> tuple[Any, dict[str, jax.Array]]:
+        """A ``lax.scan`` over many env steps and updates, with per-chunk metrics.
+
+        Metric values are arrays whose leading axis, if any, is the agent axis."""
+
+    def act(self, state: Any, obs: jax.Array, key: jax.Array) -> jax.Array:
+        """Greedy actions ``[num_agents]`` for evaluation."""
+
+    def progress(self, state: Any) -> tuple[jax.Array, jax.Array]:
+        """(units done, units planned) of one run; ``done >= planned`` means finished."""
+
+    def summarize(self, state: Any) -> dict:
+        """Headline numbers (host side) from a state batched over runs."""

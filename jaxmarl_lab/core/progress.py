@@ -1,0 +1,43 @@
+"""A rich progress bar driven from the host loop: units done, rate and ETA."""
+
+from __future__ import annotations
+
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
+from rich.progress import Progress as RichProgress
+from rich.progress import TimeRemainingColumn
+
+
+class Progress:
+    """``with Progress(total, "episodes", "name") as bar: bar.update(done)``; no-op if disabled."""
+
+    def __init__(self, total: int, unit: str, description: str, enabled: bool = True):
+        self.unit = unit
+        self._bar = None
+        if enabled:
+            self._bar = RichProgress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn(unit),
+                TextColumn("[cyan]{task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+            )
+            self._task = self._bar.add_task(description, total=total, rate="")
+
+    def __enter__(self):
+        if self._bar is not None:
+            self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+    def update(self, done: int) -> None:
+        if self._bar is None:
+            return
+        self._bar.update(self._task, completed=done)
+        speed = self._bar.tasks[0].speed
+        self._bar.update(self._task, rate=f"{speed:,.1f} {self.unit}/s" if speed else "")

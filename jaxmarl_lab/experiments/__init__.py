@@ -1,0 +1,1 @@
+"""Experiments built from envs and learners: evaluation, paper reproductions, benchmarks."""

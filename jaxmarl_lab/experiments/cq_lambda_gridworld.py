@@ -1,0 +1,217 @@
+"""``jaxmarl-lab reproduce cq-lambda-gridworld``: Tables 1-2 and Fig. 5-6 of paper 002.
+
+Kartoun et al. (RA 2005), Sec. 4: model set I has two robots (robot 1 CQ(lambda) reading
+robot 2, robot 2 plain Q(lambda)); model set II has three (robot 1 reads robots 2 and 3).
+Every run trains all robots of a set for 100 episodes from the start (3, 2) to the target
+(8, 11); each model set is one vmapped program over all runs. The measures are defined in
+:mod:`jaxmarl_lab.metrics.convergence`; the hypotheses of Table 2 are tested with Welch's
+t-test (the paper does not name its test).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxmarl_lab.core.config import Resolved
+from jaxmarl_lab.core.runner import train
+from jaxmarl_lab.experiments.reproductions import Reproduction
+from jaxmarl_lab.metrics import convergence
+from jaxmarl_lab.metrics.stats import describe, improvement, welch
+from jaxmarl_lab.viz.curves import learning_curves
+
+NAME = "cq-lambda-gridworld"
+DEFAULT_RUNS = 1000
+
+#: The learner settings of the reproduction: the paper's parameters (Sec. 4), plus the
+#: softmax schedule it leaves open (docs/gridworld.md explains the choice).
+PAPER_LEARNER = {
+    "id": "cq_lambda",
+    "alpha0": 0.95,
+    "gamma": 0.99,
+    "lambda": 0.5,
+    "n_episodes": 100,
+    "near_window": 10,
+    "learning_rate": "adaptive",
+    "exploration": "softmax",
+    "temperature": 0.2,
+    "temperature_decay": 0.95,
+}
+
+#: Table 1 of the paper: (model set, robot) -> (strategy, opt mean, opt std, near mean, near std)
+PAPER_TABLE1 = {
+    ("I", 1): ("CQ(lambda)", 56.8, 13.6, 37.7, 7.2),
+    ("I", 2): ("Q(lambda)", 68.4, 14.0, 56.2, 10.1),
+    ("II", 1): ("CQ(lambda)", 55.2, 14.1, 36.8, 6.5),
+    ("II", 2): ("Q(lambda)", 68.9, 13.9, 56.2, 15.6),
+    ("II", 3): ("Q(lambda)", 69.4, 14.4, 56.6, 11.2),
+}
+
+#: Table 2: (id, text, measure, (set, robot), (set, robot), paper p-value)
+HYPOTHESES = [
+    ("H1", "set I: optimality, robot 1 (CQ) vs robot 2 (Q)", "opt", ("I", 1), ("I", 2), 2.58e-5),
+    ("H2", "set I: near optimality, robot 1 (CQ) vs robot 2 (Q)", "near", ("I", 1), ("I", 2),
+     0.0),
+    ("H3", "set II: optimality, robot 2 (Q) vs robot 3 (Q)", "opt", ("II", 2), ("II", 3), 0.643),
+    ("H4", "set II: optimality, robot 1 (CQ) vs robot 2 (Q)", "opt", ("II", 1), ("II", 2),
+     4.52e-6),
+    ("H5", "set II: optimality, robot 1 (CQ) vs robot 3 (Q)", "opt", ("II", 1), ("II", 3),
+     6.59e-7),
+    ("H6", "set II: near optimality, robot 2 (Q) vs robot 3 (Q)", "near", ("II", 2), ("II", 3),
+     0.824),
+    ("H7", "set II: near optimality, robot 1 (CQ) vs robot 2 (Q)", "near", ("II", 1), ("II", 2),
+     1.33e-15),
+    ("H8", "set II: near optimality, robot 1 (CQ) vs robot 3 (Q)", "near", ("II", 1), ("II", 3),
+     0.0),
+    ("H9", "optimality of the CQ robot: set I vs set II", "opt", ("I", 1), ("II", 1), 0.81),
+    ("H10", "near optimality of the CQ robot: set I vs set II", "near", ("I", 1), ("II", 1),
+     0.436),
+]
+
+DEFINITIONS = """\
+Definitions (paper 002, Sec. 3, as read here; see docs/gridworld.md):
+- steps to converge to near optimality: the mean length, in steps, of a robot's last
+  N_t = 10 training episodes;
+- steps to converge to optimality: the first learning episode after which the robot's greedy
+  path from (3, 2) is a 14-step shortest path and stays one after every later episode;
+  a run still not there after its 100th episode counts as 101 (censored; counts below).
+"""
+
+
+def model_set_config(num_agents: int, runs: int, quiet: bool) -> Resolved:
+    return Resolved({
+        "experiment": f"{NAME}-{num_agents}robots",
+        "env": {"id": "gridworld", "num_agents": num_agents, "max_steps": 5000},
+        "learner": dict(PAPER_LEARNER),
+        "run": {"num_runs": runs, "progress": not quiet},
+    })
+
+
+def _measures(state, window: int) -> dict[str, np.ndarray]:
+    greedy = np.asarray(state.greedy_optimal)
+    lengths = np.asarray(state.lengths)
+    return {"opt": convergence.episodes_to_optimality(greedy),
+            "near": convergence.near_optimality(lengths, window),
+            "lengths": lengths, "greedy": greedy}
+
+
+def run(runs: int | None = None, out_root: Path = Path("runs"), quiet: bool = False) -> Path:
+    runs = DEFAULT_RUNS if runs is None else runs
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = Path(out_root) / "reproduce" / NAME / stamp
+    start = time.perf_counter()
+    results, timings = {}, {}
+    for label, n in (("I", 2), ("II", 3)):
+        cfg = model_set_config(n, runs, quiet)
+        t0 = time.perf_counter()
+        result = train(cfg, run_dir=None, quiet=quiet)
+        timings[label] = round(time.perf_counter() - t0, 2)
+        results[label] = _measures(result.state, cfg.learner_options.near_window)
+    out.mkdir(parents=True)
+    (out / "tables").mkdir()
+    (out / "figures").mkdir()
+
+    table1 = []
+    for (mset, robot), (strategy, p_opt, p_opt_sd, p_near, p_near_sd) in PAPER_TABLE1.items():
+        res = results[mset]
+        for measure, paper_mean, paper_std in (("opt", p_opt, p_opt_sd),
+                                               ("near", p_near, p_near_sd)):
+            d = describe(res[measure][:, robot - 1])
+            never = int((res["opt"][:, robot - 1] > res["greedy"].shape[-1]).sum())
+            table1.append({
+                "model_set": mset, "robot": robot, "strategy": strategy,
+                "measure": "optimality" if measure == "opt" else "near_optimality",
+                "n_runs": d["n"], "mean": d["mean"], "std": d["std"],
+                "ci95_low": d["ci_low"], "ci95_high": d["ci_high"],
+                "paper_mean": paper_mean, "paper_std": paper_std,
+                "runs_never_optimal": never,
+            })
+    table2 = []
+    for hid, text, measure, a, b, paper_p in HYPOTHESES:
+        x = results[a[0]][measure][:, a[1] - 1]
+        y = results[b[0]][measure][:, b[1] - 1]
+        test = welch(x, y)
+        table2.append({"hypothesis": hid, "null_hypothesis": f"no difference: {text}",
+                       "mean_a": float(x.mean()), "mean_b": float(y.mean()),
+                       "t": test["t"], "df": test["df"], "p_value": test["p"],
+                       "rejected_at_0.05": bool(test["p"] < 0.05),
+                       "paper_p_value": paper_p, "paper_rejected": paper_p < 0.05})
+    _write_csv(out / "tables" / "table1.csv", table1)
+    _write_csv(out / "tables" / "table2.csv", table2)
+
+    ours = {m: improvement(results["I"][m][:, 1].mean(), results["I"][m][:, 0].mean())
+            for m in ("opt", "near")}
+    summary = {
+        "reproduction": NAME,
+        "runs": runs,
+        "improvement_optimality_pct": ours["opt"],
+        "improvement_near_optimality_pct": ours["near"],
+        "paper_improvement_optimality_pct": 17.02,
+        "paper_improvement_near_optimality_pct": 32.98,
+        "hypotheses_agreeing_with_paper": sum(r["rejected_at_0.05"] == r["paper_rejected"]
+                                              for r in table2),
+        "train_time_s": timings,
+        "wall_time_s": round(time.perf_counter() - start, 2),
+        "learner": PAPER_LEARNER,
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "tables" / "tables.md").write_text(_markdown(table1, table2, summary))
+    _figures(results, out / "figures")
+    return out
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _markdown(table1, table2, summary) -> str:
+    lines = [f"# {NAME}: paper 002 Tables 1-2, {summary['runs']} runs per model set", "",
+             DEFINITIONS, "## Table 1: steps to converge (ours vs paper, 50 runs)", "",
+             "| set | robot | strategy | measure | ours mean / std | ours 95% CI | paper mean / "
+             "std | never optimal |", "|---|---|---|---|---|---|---|---|"]
+    for r in table1:
+        lines.append(
+            f"| {r['model_set']} | {r['robot']} | {r['strategy']} | {r['measure']} | "
+            f"{r['mean']:.1f} / {r['std']:.1f} | [{r['ci95_low']:.1f}, {r['ci95_high']:.1f}] | "
+            f"{r['paper_mean']} / {r['paper_std']} | {r['runs_never_optimal']} |")
+    lines += ["", "Improvement of CQ(lambda) over Q(lambda), model set I (fewer steps): "
+              f"optimality {summary['improvement_optimality_pct']:.2f}% (paper 17.02%), "
+              f"near optimality {summary['improvement_near_optimality_pct']:.2f}% "
+              "(paper 32.98%).", "", "## Table 2: hypotheses (Welch t-test, two-sided)", "",
+              "| id | null hypothesis | t | p (ours) | rejected | p (paper) | rejected (paper) |",
+              "|---|---|---|---|---|---|---|"]
+    for r in table2:
+        lines.append(
+            f"| {r['hypothesis']} | {r['null_hypothesis']} | {r['t']:.2f} | {r['p_value']:.3g} "
+            f"| {'yes' if r['rejected_at_0.05'] else 'no'} | {r['paper_p_value']:.3g} | "
+            f"{'yes' if r['paper_rejected'] else 'no'} |")
+    lines += ["", f"{summary['hypotheses_agreeing_with_paper']} of 10 decisions agree with the "
+              "paper's.", ""]
+    return "\n".join(lines)
+
+
+def _figures(results, folder: Path) -> None:
+    panels, greedy_panels = [], []
+    for label, n in (("I", 2), ("II", 3)):
+        res = results[label]
+        names = ["robot 1 CQ(lambda)"] + [f"robot {i + 1} Q(lambda)" for i in range(1, n)]
+        panels.append({"title": f"model set {label} ({n} robots)",
+                       "curves": [(names[i], res["lengths"][:, i]) for i in range(n)]})
+        greedy_panels.append({"title": f"model set {label} ({n} robots)",
+                              "curves": [(names[i], res["greedy"][:, i]) for i in range(n)]})
+    learning_curves(panels, folder / "convergence.png", "steps per episode", logy=True,
+                    hline=14)
+    learning_curves(greedy_panels, folder / "greedy_optimal.png",
+                    "share of runs with an optimal greedy path")
+
+
+REPRODUCTION = Reproduction(NAME, "paper 002 Tables 1-2 and Fig. 5-6: CQ(lambda) vs Q(lambda)",
+                            run)

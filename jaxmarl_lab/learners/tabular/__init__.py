@@ -1,0 +1,1 @@
+"""Tabular learners over discrete observations (state indices) and discrete actions."""

@@ -1,0 +1,380 @@
+"""Watkins Q(lambda) and collaborative CQ(lambda).
+
+Sources: Kartoun et al., "Collaborative Q(lambda) Reinforcement Learning Algorithm" (RA 2005,
+paper 002, Sec. 2.2, Fig. 1-2) and Kartoun, Stern, Edan, "Human-Robot Collaborative
+Learning System for Inspection" (paper 004, Sec. II-A, Fig. 1, eq. 4). The Q(lambda) of
+Fig. 1 is the tabular Watkins Q(lambda) of Sutton and Barto (1998), Fig. 7.14.
+
+Every agent on the env's agent axis is one learning process i with its own tables
+``Q_i, e_i, c_i``. All agents act and learn in lockstep, one env step per scan step. Per
+step, for each learning agent (paper 004 Fig. 1, with ``a'`` chosen before the update):
+
+    a'    ~ policy(Q_i(s', .))                        softmax or epsilon-greedy
+    a*    = argmax_b Q_i(s', b)                        (a' counts as a* when it ties)
+    delta = r + gamma Q_i(s', a*) - Q_i(s, a)          (no bootstrap when s' is terminal)
+    e_i(s, a) += 1                                     accumulating (or = 1, replacing)
+    alpha_i(s, a) = alpha0 / (1 + c_i(s, a))           adaptive rate, paper 002 Sec. 2.2
+    c_i(s, a) += 1
+    Q'_i  = Q_i + alpha_i delta e_i                    for all (s, a)
+    Q_i  <- max_{j in C_i + {i}} Q'_j                  CQ(lambda), paper 004 eq. (4)
+    e_i  <- gamma lambda e_i if a' = a* else 0         Watkins' cut on exploratory actions
+
+``C_i`` (``collaborators``) lists the learners whose tables agent i reads; an empty list
+gives plain Q(lambda). The paper's model sets: robot 1 reads robots 2 (and 3), which learn
+plain Q(lambda): ``collaborators: [[1], []]`` or ``[[1, 2], [], []]`` (0-based agents).
+
+Choices where the papers are silent (docs/gridworld.md has the reasons):
+
+* ``c_i(s, a)`` counts visits of (s, a), the times it was the updated pair, not every trace
+  update (with traces, "updated" would count almost every recent pair at every step).
+* The max of eq. (4) is taken over the whole table after each step ("for all (s, a)" in
+  Fig. 1); entries nobody changed already satisfy it, so this equals taking it over the
+  updated pairs only.
+* Training of an agent stops after ``n_episodes`` episodes; its tables freeze and stay
+  readable by its collaborators. A run is finished when all its active agents are.
+* A truncated episode (env time limit) counts as an episode; its last update bootstraps.
+* The papers give no softmax temperature. T = T0 decay^k after k episodes, T0 = 0.2,
+  decay = 0.95: a fixed low T traps the agent in loops of slightly negative values (the -1
+  of wall hits spreads along the traces), a fixed high T never lets the behaviour settle.
+* Traces are dense ``[S, A]`` arrays: exact, and measured faster here than a truncated
+  trace list for the 121x4 grid world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from pydantic import Field
+
+from jaxmarl_lab.core.config import Options
+from jaxmarl_lab.core.env import AutoReset
+from jaxmarl_lab.core.errors import ConfigError
+from jaxmarl_lab.core.registry import register_learner
+from jaxmarl_lab.core.spaces import Discrete
+from jaxmarl_lab.learners.tabular.exploration import select_action
+from jaxmarl_lab.metrics import convergence
+
+
+class QLambdaOptions(Options):
+    """Options of ``q_lambda`` (no collaboration)."""
+
+    steps_per_chunk: int = Field(1000, ge=1, description="env steps per jitted chunk")
+    n_episodes: int = Field(100, ge=1, description="training episodes per agent")
+    alpha0: float = Field(0.95, gt=0, le=1, description="initial learning rate")
+    gamma: float = Field(0.99, ge=0, le=1, description="discount factor")
+    lam: float = Field(0.5, ge=0, le=1, alias="lambda", description="trace decay")
+    learning_rate: Literal["adaptive", "constant"] = "adaptive"
+    traces: Literal["accumulating", "replacing"] = "accumulating"
+    exploration: Literal["softmax", "epsilon_greedy"] = "softmax"
+    temperature: float = Field(0.2, gt=0, description="Boltzmann temperature T0")
+    temperature_decay: float = Field(
+        0.95, gt=0, le=1, description="T = T0 * decay^episodes (per agent); 1 keeps T fixed")
+    epsilon: float = Field(0.1, ge=0, le=1, description="epsilon of epsilon-greedy")
+    near_window: int = Field(10, ge=1, description="N_t: episodes in near-optimality mean")
+
+
+class CQLambdaOptions(QLambdaOptions):
+    """Options of ``cq_lambda``; by default agent 0 reads every other agent (the paper)."""
+
+    collaborators: list[list[int]] | None = Field(
+        None, description="per agent, the 0-based agents whose Q tables it reads"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Static:
+    """Options that shape the compiled program (hashable: part of the jit cache key)."""
+
+    steps_per_chunk: int
+    n_episodes: int
+    learning_rate: str
+    traces: str
+    exploration: str
+    near_window: int
+
+
+@struct.dataclass
+class Hyper:
+    """Traced hyperparameters of one run (vmap them for a sweep)."""
+
+    alpha0: jax.Array
+    gamma: jax.Array
+    lam: jax.Array
+    temperature: jax.Array
+    temperature_decay: jax.Array
+    epsilon: jax.Array
+    share: jax.Array  # bool[N, N]: share[i, j] = agent i takes the max with agent j (incl. i=j)
+
+
+@struct.dataclass
+class QLambdaState:
+    key: jax.Array
+    step: jax.Array  # env steps taken by this run
+    env_state: object
+    env_params: object
+    obs: jax.Array  # [N] current state index
+    action: jax.Array  # [N] the action chosen for obs (a of the next update)
+    q: jax.Array  # [N, S, A]
+    trace: jax.Array  # [N, S, A]
+    count: jax.Array  # [N, S, A] visits, for the adaptive learning rate
+    episode: jax.Array  # [N] episodes completed
+    episode_length: jax.Array  # [N] steps in the running episode
+    lengths: jax.Array  # [N, n_episodes] steps of each completed episode (-1: not yet)
+    greedy_optimal: jax.Array  # [N, n_episodes] greedy path optimal after that episode
+    hyper: Hyper
+    env: object = struct.field(pytree_node=False)
+    static: Static = struct.field(pytree_node=False)
+
+
+def _share_matrix(n: int, collaborators) -> np.ndarray:
+    share = np.eye(n, dtype=bool)
+    for i, others in enumerate(collaborators or []):
+        share[i, others] = True
+    return share
+
+
+class QLambda:
+    """Watkins Q(lambda); with collaborators, CQ(lambda). See the module docstring."""
+
+    unit = "episodes"
+
+    def __init__(self, default_collaboration: bool):
+        self.default_collaboration = default_collaboration
+
+    # -- configuration -----------------------------------------------------------------
+    def collaborators(self, options, num_agents: int) -> list[list[int]]:
+        given = getattr(options, "collaborators", None)
+        if given is not None:
+            return given
+        if self.default_collaboration:
+            return [list(range(1, num_agents))] + [[] for _ in range(num_agents - 1)]
+        return [[] for _ in range(num_agents)]
+
+    def check_options(self, env_options, options) -> None:
+        """Cross-checks that need the env (called while the config is validated)."""
+        n = getattr(env_options, "num_agents", 1)
+        given = getattr(options, "collaborators", None)
+        if given is None:
+            return
+        if len(given) != n:
+            raise ConfigError(
+                f"learner.collaborators = {given!r} is not allowed: it needs one list per "
+                f"agent, {n} in all (env.num_agents)"
+            )
+        for i, others in enumerate(given):
+            bad = [j for j in others if not 0 <= j < n or j == i]
+            if bad:
+                raise ConfigError(
+                    f"learner.collaborators[{i}] = {others!r} is not allowed: entries must be "
+                    f"other agents' indices in 0..{n - 1}"
+                )
+
+    def hyper(self, options, num_agents: int) -> Hyper:
+        return Hyper(
+            alpha0=jnp.float32(options.alpha0),
+            gamma=jnp.float32(options.gamma),
+            lam=jnp.float32(options.lam),
+            temperature=jnp.float32(options.temperature),
+            temperature_decay=jnp.float32(options.temperature_decay),
+            epsilon=jnp.float32(options.epsilon),
+            share=jnp.asarray(_share_matrix(num_agents, self.collaborators(options, num_agents))),
+        )
+
+    # -- API ---------------------------------------------------------------------------
+    def init(self, key, env, params, config, hyper: Hyper | None = None) -> QLambdaState:
+        if not (isinstance(env.observation_space, Discrete)
+                and isinstance(env.action_space, Discrete)):
+            raise ConfigError("q_lambda needs an env with discrete observations and actions")
+        env = env if isinstance(env, AutoReset) else AutoReset(env)
+        n, s_count, a_count = env.num_agents, env.observation_space.n, env.action_space.n
+        static = Static(
+            steps_per_chunk=config.steps_per_chunk,
+            n_episodes=config.n_episodes,
+            learning_rate=config.learning_rate,
+            traces=config.traces,
+            exploration=config.exploration,
+            near_window=config.near_window,
+        )
+        hyper = self.hyper(config, n) if hyper is None else hyper
+        key, k_reset, k_act = jax.random.split(key, 3)
+        obs, env_state = env.reset(k_reset, params)
+        zeros = jnp.zeros((n, s_count, a_count), jnp.float32)
+        action = self._select(static, k_act, zeros[jnp.arange(n), obs], hyper,
+                              jnp.zeros(n, jnp.int32))
+        return QLambdaState(
+            key=key,
+            step=jnp.int32(0),
+            env_state=env_state,
+            env_params=params,
+            obs=obs,
+            action=action,
+            q=zeros,
+            trace=zeros,
+            count=zeros,
+            episode=jnp.zeros(n, jnp.int32),
+            episode_length=jnp.zeros(n, jnp.int32),
+            lengths=jnp.full((n, config.n_episodes), -1, jnp.int32),
+            greedy_optimal=jnp.zeros((n, config.n_episodes), bool),
+            hyper=hyper,
+            env=env,
+            static=static,
+        )
+
+    @staticmethod
+    def _select(static: Static, key, q_rows, hyper: Hyper, episode):
+        keys = jax.random.split(key, q_rows.shape[0])
+        temperature = hyper.temperature * hyper.temperature_decay ** episode
+        return jax.vmap(select_action, in_axes=(None, 0, 0, 0, None))(
+            static.exploration, keys, q_rows, temperature, hyper.epsilon
+        ).astype(jnp.int32)
+
+    def learning(self, state: QLambdaState) -> jax.Array:
+        """bool[N]: agents that are active and still have episodes to learn."""
+        return state.env_state.active & (state.episode < state.static.n_episodes)
+
+    def update(self, state: QLambdaState):
+        """One env step and one CQ(lambda) update of every learning agent."""
+        env, st, hp = state.env, state.static, state.hyper
+        agents = jnp.arange(env.num_agents)
+        learning = self.learning(state)
+        k_env, k_act, key = jax.random.split(state.key, 3)
+        s, a = state.obs, state.action
+        obs, env_state, reward, done, info = env.step(k_env, state.env_state, a,
+                                                      state.env_params)
+        s_next = info["final_obs"]
+        q = state.q
+        next_rows = q[agents, s_next]  # Q_i(s', .) before the update
+        best_next = next_rows.max(-1)
+        bootstrap = jnp.where(info["terminated"], 0.0, hp.gamma * best_next)
+        delta = reward + bootstrap - q[agents, s, a]
+        delta = jnp.where(learning, delta, 0.0)
+
+        visit = (jax.nn.one_hot(s, q.shape[1], dtype=bool)[:, :, None]
+                 & jax.nn.one_hot(a, q.shape[2], dtype=bool)[:, None, :]
+                 & learning[:, None, None])
+        if st.traces == "replacing":
+            trace = jnp.where(visit, 1.0, state.trace)
+        else:
+            trace = state.trace + visit
+        if st.learning_rate == "adaptive":
+            alpha = hp.alpha0 / (1.0 + state.count)
+        else:
+            alpha = hp.alpha0
+        count = state.count + visit
+        q_own = q + alpha * delta[:, None, None] * trace
+        # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators.
+        q_shared = jnp.where(hp.share[:, :, None, None], q_own[None], -jnp.inf).max(axis=1)
+        q_new = jnp.where(learning[:, None, None], q_shared, q)
+
+        # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
+        rows = jnp.where(done[:, None], q_new[agents, obs], q[agents, obs])
+        action = self._select(st, k_act, rows, hp, state.episode + (done & learning))
+        greedy_next = next_rows[agents, action] >= best_next
+        keep = learning & ~done & greedy_next
+        trace = jnp.where(keep[:, None, None], hp.gamma * hp.lam * trace, 0.0)
+
+        # Episode bookkeeping for agents whose episode just ended.
+        episode_length = state.episode_length + learning
+        ended = done & learning
+        slot = jnp.clip(state.episode, 0, st.n_episodes - 1)
+        optimal = self._greedy_optimal(env, q_new)
+        lengths = state.lengths.at[agents, slot].set(
+            jnp.where(ended, episode_length, state.lengths[agents, slot]))
+        greedy_optimal = state.greedy_optimal.at[agents, slot].set(
+            jnp.where(ended, optimal, state.greedy_optimal[agents, slot]))
+
+        new = state.replace(
+            key=key,
+            step=state.step + 1,
+            env_state=env_state,
+            obs=obs,
+            action=action,
+            q=q_new,
+            trace=trace,
+            count=count,
+            episode=state.episode + ended,
+            episode_length=jnp.where(ended, 0, episode_length),
+            lengths=lengths,
+            greedy_optimal=greedy_optimal,
+        )
+        # A finished run stands still (so run i alone equals run i in a batch, step for step).
+        finished = ~learning.any()
+        new = new.replace(**{
+            f: jax.tree.map(lambda old, upd: jnp.where(finished, old, upd),
+                            getattr(state, f), getattr(new, f))
+            for f in ("key", "step", "env_state", "obs", "action", "episode_length")
+        })
+        step_metrics = {
+            "abs_td": jnp.abs(delta),
+            "learning_steps": learning.astype(jnp.int32),
+            "collisions": (info["collision"] & learning).astype(jnp.int32),
+        }
+        return new, step_metrics
+
+    @staticmethod
+    def _greedy_optimal(env, q):
+        check = getattr(env, "greedy_is_optimal", None)
+        if check is None:
+            return jnp.zeros(q.shape[0], bool)
+        return jax.vmap(check)(jnp.argmax(q, axis=-1))
+
+    def train_chunk(self, state: QLambdaState):
+        start_episode = state.episode
+
+        state, per_step = jax.lax.scan(lambda carry, _: self.update(carry), state, None,
+                                       length=state.static.steps_per_chunk)
+        steps = per_step["learning_steps"].sum(0)
+        last = jnp.clip(state.episode - 1, 0, state.static.n_episodes - 1)
+        agents = jnp.arange(state.q.shape[0])
+        metrics = {
+            "episodes": state.episode,
+            "episodes_in_chunk": state.episode - start_episode,
+            "last_episode_length": state.lengths[agents, last],
+            "greedy_optimal": state.greedy_optimal[agents, last],
+            "mean_abs_td": per_step["abs_td"].sum(0) / jnp.maximum(steps, 1),
+            "collisions": per_step["collisions"].sum(0),
+        }
+        return state, metrics
+
+    def act(self, state: QLambdaState, obs, key=None):
+        return jnp.argmax(state.q[jnp.arange(obs.shape[0]), obs], axis=-1).astype(jnp.int32)
+
+    def progress(self, state: QLambdaState):
+        active = state.env_state.active
+        done = jnp.where(active, jnp.minimum(state.episode, state.static.n_episodes), 0).sum()
+        return done, active.sum() * state.static.n_episodes
+
+    def summarize(self, state: QLambdaState) -> dict:
+        """Per agent: steps to optimality / near optimality (means, std) over the runs."""
+        greedy = np.asarray(state.greedy_optimal)
+        lengths = np.asarray(state.lengths)
+        active = np.asarray(state.env_state.active)
+        opt = convergence.episodes_to_optimality(greedy)
+        near = convergence.near_optimality(lengths, state.static.near_window)
+        out = {"num_runs": int(greedy.shape[0]), "agents": []}
+        for i in range(greedy.shape[1]):
+            if not active[:, i].any():
+                continue
+            converged = opt[:, i] <= greedy.shape[2]
+            out["agents"].append({
+                "agent": i,
+                "steps_to_optimality_mean": float(opt[:, i].mean()),
+                "steps_to_optimality_std": float(opt[:, i].std(ddof=1)) if len(opt) > 1 else 0.0,
+                "steps_to_near_optimality_mean": float(near[:, i].mean()),
+                "steps_to_near_optimality_std":
+                    float(near[:, i].std(ddof=1)) if len(near) > 1 else 0.0,
+                "greedy_optimal_at_end": float(greedy[:, i, -1].mean()),
+                "runs_never_converged": int((~converged).sum()),
+            })
+        return out
+
+
+_Q_DOC = "Watkins Q(lambda), tabular, softmax or epsilon-greedy (paper 002)"
+_CQ_DOC = "collaborative CQ(lambda): each agent takes the max Q of its collaborators (002, 004)"
+register_learner("q_lambda", QLambdaOptions, QLambda(default_collaboration=False), _Q_DOC)
+register_learner("cq_lambda", CQLambdaOptions, QLambda(default_collaboration=True), _CQ_DOC)

@@ -1,0 +1,1 @@
+"""Metrics computed from training records: convergence measures and statistics."""

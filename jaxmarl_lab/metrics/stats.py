@@ -1,0 +1,38 @@
+"""Summary statistics and tests used in tables (scipy.stats underneath)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+
+def describe(x, confidence: float = 0.95) -> dict:
+    """Mean, sample std and a t confidence interval of the mean."""
+    x = np.asarray(x, float)
+    n = x.size
+    mean = float(x.mean())
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * std / np.sqrt(n)) if n > 1 else 0.0
+    return {"n": n, "mean": mean, "std": std, "ci_low": mean - half, "ci_high": mean + half}
+
+
+def welch(a, b) -> dict:
+    """Welch's two-sample t-test (unequal variances), two-sided."""
+    res = stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False)
+    return {"t": float(res.statistic), "p": float(res.pvalue), "df": float(res.df)}
+
+
+def improvement(baseline: float, new: float) -> float:
+    """Percent fewer steps of ``new`` than ``baseline``."""
+    return 100.0 * (baseline - new) / baseline
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    z = stats.norm.ppf(0.5 + confidence / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(centre - half), float(centre + half)

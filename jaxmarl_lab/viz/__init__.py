@@ -1,0 +1,1 @@
+"""Figures for papers: matplotlib with the Agg backend, nothing shown on screen."""

@@ -1,0 +1,45 @@
+"""Learning curves: a per-episode measure, mean over runs with a 95% band, one line a learner."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and normal 95% interval of the mean over axis 0."""
+    mean = values.mean(0)
+    half = 1.96 * values.std(0, ddof=1) / np.sqrt(values.shape[0]) if len(values) > 1 else 0
+    return mean, mean - half, mean + half
+
+
+def learning_curves(panels: list[dict], path: Path, ylabel: str, logy: bool = False,
+                    hline: float | None = None) -> Path:
+    """``panels``: dicts with ``title`` and ``curves`` = [(label, values[runs, episodes])]."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 3.8), squeeze=False,
+                             sharey=True)
+    for ax, panel in zip(axes[0], panels):
+        for label, values in panel["curves"]:
+            x = np.arange(1, values.shape[1] + 1)
+            mean, low, high = band(np.asarray(values, float))
+            (line,) = ax.plot(x, mean, label=label, lw=1.6)
+            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2, lw=0)
+        if hline is not None:
+            ax.axhline(hline, color="k", ls=":", lw=1, label=f"optimum ({hline:g})")
+        ax.set_title(panel["title"])
+        ax.set_xlabel("learning episode")
+        if logy:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(frameon=False, fontsize=8)
+    axes[0][0].set_ylabel(ylabel)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
