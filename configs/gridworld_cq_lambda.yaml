@@ -18,6 +18,7 @@ learner:
   exploration: softmax
   temperature: 0.2         # T0; T = T0 * decay^episodes
   temperature_decay: 0.95
+  temperature_min: 0.02    # floor: a colder softmax locks agents into loops
   near_window: 10          # N_t
   steps_per_chunk: 1000
 run:

@@ -13,6 +13,7 @@ learner:
   exploration: softmax
   temperature: 0.2
   temperature_decay: 0.95
+  temperature_min: 0.02
 run:
   num_runs: 16
   checkpoint_every: 5

@@ -137,8 +137,17 @@ COMMANDS = {"list": _cmd_list, "train": _cmd_train, "evaluate": _cmd_evaluate,
 
 
 def main(argv: list[str] | None = None) -> int:
+    from jaxmarl_lab.core.devices import configure_host_devices
+
+    configure_host_devices()
     try:
-        args = build_parser().parse_args(argv)
+        args, extra = build_parser().parse_known_args(argv)
+        # overrides may come after options ("train C --quiet a.b=1"): argparse leaves them over
+        if args.command == "train":
+            args.overrides += [x for x in extra if "=" in x and not x.startswith("-")]
+            extra = [x for x in extra if not ("=" in x and not x.startswith("-"))]
+        if extra:
+            raise ConfigError(f"unrecognized arguments: {' '.join(extra)}")
         return COMMANDS[args.command](args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

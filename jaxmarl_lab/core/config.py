@@ -40,6 +40,8 @@ class RunConfig(Options):
     max_chunks: int | None = Field(None, ge=1, description="stop after this many chunks")
     out_dir: str = Field("runs", min_length=1, description="root of run directories")
     name: str | None = Field(None, min_length=1, description="run directory name (default: time)")
+    group_size: int | None = Field(
+        None, ge=1, description="runs per compiled call (default: 64 per CPU device, all on GPU)")
     tensorboard: bool = Field(False, description="also write TensorBoard events")
     progress: bool = Field(True, description="show a progress bar")
 

@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 
 from jaxmarl_lab.core import checkpoint
+from jaxmarl_lab.core.devices import place_runs
 from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides, shape_keys_differ
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
 from jaxmarl_lab.core.progress import Progress
@@ -68,18 +69,121 @@ def _nonfinite(tree) -> tuple[str, int] | None:
     return None
 
 
-def metric_rows(metrics: dict, num_runs: int) -> list[dict]:
-    """Per-run dicts ``{"run": i, "name": v, "name/agent1": v, ...}`` of one chunk's metrics."""
-    rows = [{"run": i} for i in range(num_runs)]
-    for name, value in metrics.items():
-        arr = np.asarray(value).reshape(num_runs, -1)
-        for i in range(num_runs):
+def metric_rows(metrics: dict, run_ids) -> list[dict]:
+    """Per-run dicts ``{"run": i, "name": v, "name/agent1": v, ...}`` of one chunk's metrics.
+
+    ``run_ids[k]`` is the run index of row k of the batched metrics; None skips the row."""
+    rows = []
+    arrays = {name: np.asarray(value).reshape(len(run_ids), -1) for name, value in metrics.items()}
+    for k, run in enumerate(run_ids):
+        if run is None:
+            continue
+        row = {"run": int(run)}
+        for name, arr in arrays.items():
             if arr.shape[1] == 1:
-                rows[i][name] = arr[i, 0].item()
+                row[name] = arr[k, 0].item()
             else:
-                for k in range(arr.shape[1]):
-                    rows[i][f"{name}/agent{k}"] = arr[i, k].item()
+                for agent in range(arr.shape[1]):
+                    row[f"{name}/agent{agent}"] = arr[k, agent].item()
+        rows.append(row)
     return rows
+
+
+class RunBatch:
+    """The runs still training, packed into groups of ``group_size`` that run one after another.
+
+    Two facts shape this. A vmapped chunk costs as much for a finished run as for a live one,
+    and tabular runs finish at very different times. And on a CPU, a batch of ~64 runs per
+    device runs 1.5x faster per update than 1024 at once (it stays in cache; see
+    docs/benchmarks.md). So live runs are packed into groups (the last one padded with
+    finished runs, or repeats of a live one), each group is one call of the same compiled
+    chunk, and when the live runs fit into fewer groups they are packed again. Runs never
+    interact, so every run's numbers are the same whatever group it lands in.
+    """
+
+    def __init__(self, state, progress_fn, group_size: int):
+        self.full = state
+        self.num_runs = int(jax.tree.leaves(state)[0].shape[0])
+        self.progress_fn = progress_fn
+        self.group_size = min(group_size, self.num_runs)
+        done, planned = (np.asarray(x) for x in progress_fn(state))
+        self.done, self.planned = done.copy(), planned
+        self.groups: list[tuple[np.ndarray, np.ndarray, Any]] = []  # (runs, real row, state)
+        self._pack()
+
+    def live(self) -> np.ndarray:
+        return np.flatnonzero(self.done < self.planned)
+
+    def _pack(self) -> None:
+        self.sync()
+        live, size = self.live(), self.group_size
+        finished = list(np.flatnonzero(self.done >= self.planned))
+        self.groups = []
+        for start in range(0, len(live), size):
+            runs = list(live[start:start + size])
+            real = [True] * len(runs)
+            while len(runs) < size:
+                runs.append(finished.pop() if finished else runs[0])
+                real.append(False)
+            runs = np.asarray(runs)
+            if len(self.groups) == 0 and len(live) == self.num_runs == size:
+                work = self.full
+            else:
+                work = jax.tree.map(lambda x, r=jnp.asarray(runs): x[r], self.full)
+            self.groups.append((runs, np.asarray(real), place_runs(work)))
+
+    def chunk(self, chunk_fn):
+        """One chunk of every group: (host metrics, run id of each row or None for padding
+        and finished runs, (name, run) of a non-finite value or None)."""
+        all_metrics, run_ids, bad = [], [], None
+        for k, (runs, real, work) in enumerate(self.groups):
+            was_live = real & (self.done[runs] < self.planned[runs])
+            work, metrics = chunk_fn(work)
+            metrics = jax.device_get(metrics)
+            found = _nonfinite(metrics) or _nonfinite(work)
+            bad = bad or (found and (found[0], int(runs[found[1]])))
+            self.done[runs] = np.asarray(self.progress_fn(work)[0])
+            self.groups[k] = (runs, real, work)
+            all_metrics.append(metrics)
+            run_ids += [int(r) if ok else None for r, ok in zip(runs, was_live)]
+        metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *all_metrics)
+        if not bad and -(-len(self.live()) // self.group_size) < len(self.groups):
+            self._pack()
+        return metrics, run_ids, bad
+
+    def max_step(self) -> int:
+        return max(int(np.asarray(work.step).max()) for _, _, work in self.groups) \
+            if self.groups else int(np.asarray(self.full.step).max())
+
+    def sync(self) -> None:
+        for runs, real, work in self.groups:
+            if len(runs) == self.num_runs and real.all() and (runs == np.arange(len(runs))).all():
+                self.full = work
+            else:
+                put, keep = jnp.asarray(runs[real]), jnp.asarray(np.flatnonzero(real))
+                self.full = jax.tree.map(lambda f, w: f.at[put].set(w[keep]), self.full, work)
+
+    @property
+    def state(self):
+        self.sync()
+        return self.full
+
+
+#: State bytes per CPU device that keep a group in cache: measured best on these machines
+#: (2 agents: 64 runs per device; 3 agents: 32; docs/benchmarks.md).
+CPU_GROUP_BYTES = 3 << 19  # 1.5 MiB
+
+
+def group_size(cfg: Resolved, state) -> int:
+    """Runs per compiled call: ``run.group_size``; on a GPU all runs; on a CPU as many runs
+    per device as fit in :data:`CPU_GROUP_BYTES` (a power of two)."""
+    if cfg.run.group_size is not None:
+        return cfg.run.group_size
+    if jax.default_backend() != "cpu":
+        return cfg.run.num_runs
+    per_run = sum(x.nbytes for x in jax.tree.leaves(state)) // cfg.run.num_runs
+    per_device = 1 << max(0, (CPU_GROUP_BYTES // max(per_run, 1)).bit_length() - 1)
+    return per_device * len(jax.devices())
 
 
 def new_run_dir(cfg: Resolved) -> Path:
@@ -132,7 +236,6 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     With ``run_dir=None`` nothing is written (used by reproductions and benchmarks)."""
     learner = cfg.learner_spec.learner
     state = init_states(cfg)
-    num_runs = cfg.run.num_runs
     chunk_fn = jax.jit(jax.vmap(learner.train_chunk))
     progress_fn = jax.jit(jax.vmap(learner.progress))
     chunks_done = 0
@@ -154,7 +257,8 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
 
             writer = SummaryWriter(str(run_dir / "tensorboard"))
 
-    done, total = (int(x.sum()) for x in progress_fn(state))
+    batch = RunBatch(state, progress_fn, group_size(cfg, state))
+    done, total = int(batch.done.sum()), int(batch.planned.sum())
     start_time = time.perf_counter()
     start_done = done
     bar = Progress(total=total, unit=learner.unit, enabled=cfg.run.progress and not quiet,
@@ -163,19 +267,17 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     try:
         with bar:
             while done < total and (cfg.run.max_chunks is None or chunks_done < cfg.run.max_chunks):
-                state, metrics = chunk_fn(state)
-                metrics = jax.device_get(metrics)
+                metrics, run_ids, bad = batch.chunk(chunk_fn)
                 chunks_done += 1
-                step = int(np.asarray(state.step).max())
-                bad = _nonfinite(metrics) or _nonfinite(state)
+                step = batch.max_step()
                 if bad:
                     raise NonFiniteError(run=bad[1], step=step, name=bad[0], chunk=chunks_done)
-                done = int(progress_fn(state)[0].sum())
+                done = int(batch.done.sum())
                 bar.update(done)
                 if metrics_file is not None:
                     line = {"chunk": chunks_done, "env_steps": step,
                             "wall_time": round(time.perf_counter() - start_time, 4),
-                            "runs": metric_rows(metrics, num_runs)}
+                            "runs": metric_rows(metrics, run_ids)}
                     metrics_file.write(json.dumps(line) + "\n")
                     metrics_file.flush()
                 if writer is not None:
@@ -184,7 +286,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                 finished = done >= total
                 if manager is not None and (chunks_done % cfg.run.checkpoint_every == 0
                                             or finished):
-                    checkpoint.save(manager, chunks_done, state,
+                    checkpoint.save(manager, chunks_done, batch.state,
                                     {"chunk": chunks_done, "config": cfg.data})
     finally:
         if manager is not None:
@@ -193,6 +295,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
             metrics_file.close()
         if writer is not None:
             writer.close()
+    state = batch.state
     if manager is not None and manager.latest_step() != chunks_done:
         checkpoint.save(manager, chunks_done, state, {"chunk": chunks_done, "config": cfg.data})
         manager.wait_until_finished()
@@ -201,7 +304,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
         "experiment": cfg.experiment,
         "finished": done >= total,
         "chunks": chunks_done,
-        "env_steps_max": int(np.asarray(state.step).max()),
+        "env_steps_max": batch.max_step(),
         "wall_time_s": round(elapsed, 3),
         f"{learner.unit}_per_s": round((done - start_done) / max(elapsed, 1e-9), 2),
         **learner.summarize(state),

@@ -170,23 +170,29 @@ class GridWorld(Env):
         """Observation (flat state index) of a 0-based (row, col)."""
         return row * self.width + col
 
-    def greedy_is_optimal(self, greedy: jax.Array) -> jax.Array:
-        """Does the policy ``greedy[num_states]`` lead from the start along a shortest path?
+    @functools.cached_property
+    def transitions(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(next_state[S, 4], blocked[S, 4])``: the deterministic moves as two lookup tables."""
+        rows, cols = np.divmod(np.arange(self.num_states), self.width)
+        nr, nc = rows[:, None] + MOVES[:, 0], cols[:, None] + MOVES[:, 1]
+        inside = (nr >= 0) & (nr < self.height) & (nc >= 0) & (nc < self.width)
+        ok = inside & self.free[np.clip(nr, 0, self.height - 1), np.clip(nc, 0, self.width - 1)]
+        nxt = np.where(ok, nr * self.width + nc, np.arange(self.num_states)[:, None])
+        return nxt.astype(np.int32), ~ok
+
+    def greedy_is_optimal(self, q: jax.Array) -> jax.Array:
+        """Does the greedy policy of ``q[num_states, 4]`` lead along a shortest path?
 
         It does exactly when walking it for the shortest-path length L ends on the target: a
         walk of L steps that is refused once (or detours) cannot cover a distance of L."""
-        moves, free = jnp.asarray(MOVES), jnp.asarray(self.free)
-        limit = jnp.array([self.height - 1, self.width - 1])
+        nxt = jnp.asarray(self.transitions[0])
 
-        def move(pos, _):
-            nxt = pos + moves[greedy[self.state_index(pos[0], pos[1])]]
-            ok = (nxt >= 0).all() & (nxt <= limit).all()
-            ok = ok & free[tuple(jnp.clip(nxt, 0, limit))]
-            return jnp.where(ok, nxt, pos), None
+        def move(s, _):
+            return nxt[s, jnp.argmax(q[s])], None
 
-        end, _ = jax.lax.scan(move, jnp.asarray(self.start, jnp.int32), None,
+        end, _ = jax.lax.scan(move, jnp.int32(self.state_index(*self.start)), None,
                               length=self.shortest_path_length)
-        return (end == jnp.asarray(self.target, jnp.int32)).all()
+        return end == self.state_index(*self.target)
 
     def default_params(self) -> GridWorldParams:
         return GridWorldParams(
@@ -211,12 +217,12 @@ class GridWorld(Env):
         return self._obs(state), state
 
     def step(self, key, state, actions, params):
-        nxt = state.pos + jnp.asarray(MOVES)[actions]
-        inside = (nxt >= 0).all(-1) & (nxt[:, 0] < self.height) & (nxt[:, 1] < self.width)
-        clipped = jnp.clip(nxt, 0, jnp.array([self.height - 1, self.width - 1]))
-        ok = inside & jnp.asarray(self.free)[clipped[:, 0], clipped[:, 1]]
-        pos = jnp.where((ok & state.active)[:, None], nxt, state.pos)
-        at_target = (pos == jnp.asarray(self.target, jnp.int32)).all(-1)
+        nxt, blocked = (jnp.asarray(t) for t in self.transitions)
+        here = self.state_index(state.pos[:, 0], state.pos[:, 1])
+        ok = ~blocked[here, actions]
+        there = jnp.where(state.active, nxt[here, actions], here)
+        pos = jnp.stack(jnp.divmod(there, self.width), axis=-1).astype(jnp.int32)
+        at_target = there == self.state_index(*self.target)
         reward = jnp.where(
             ok,
             jnp.where(at_target, params.reward_target, params.reward_step),

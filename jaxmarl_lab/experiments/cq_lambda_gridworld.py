@@ -41,6 +41,7 @@ PAPER_LEARNER = {
     "exploration": "softmax",
     "temperature": 0.2,
     "temperature_decay": 0.95,
+    "temperature_min": 0.02,
 }
 
 #: Table 1 of the paper: (model set, robot) -> (strategy, opt mean, opt std, near mean, near std)
@@ -84,11 +85,12 @@ Definitions (paper 002, Sec. 3, as read here; see docs/gridworld.md):
 
 
 def model_set_config(num_agents: int, runs: int, quiet: bool) -> Resolved:
+    """One model set; its seed is its robot count, so the two sets are independent samples."""
     return Resolved({
         "experiment": f"{NAME}-{num_agents}robots",
         "env": {"id": "gridworld", "num_agents": num_agents, "max_steps": 5000},
         "learner": dict(PAPER_LEARNER),
-        "run": {"num_runs": runs, "progress": not quiet},
+        "run": {"num_runs": runs, "seed": num_agents, "progress": not quiet},
     })
 
 

@@ -30,9 +30,14 @@ def episodes_to_optimality(greedy_optimal: np.ndarray) -> np.ndarray:
 
 
 def near_optimality(lengths: np.ndarray, window: int) -> np.ndarray:
-    """``[..., E] int -> [...]``: mean length of the last ``window`` completed episodes."""
+    """``[..., E] -> [...]``: mean length of the last ``window`` completed episodes.
+
+    Episodes not yet completed are marked -1 and skipped; with none completed, NaN."""
     lengths = np.asarray(lengths, float)
     done = lengths >= 0
-    if not done.all():
-        raise ValueError("near optimality needs every episode completed (lengths >= 0)")
-    return lengths[..., -window:].mean(-1)
+    # rank of each completed episode counted from the last completed one
+    from_end = np.flip(np.cumsum(np.flip(done, -1), -1), -1)
+    take = done & (from_end <= window)
+    count = take.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (lengths * take).sum(-1) / count, np.nan)

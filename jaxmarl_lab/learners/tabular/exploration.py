@@ -1,4 +1,8 @@
-"""Action selection over a table row ``q[..., A]``: Boltzmann (softmax) and epsilon-greedy."""
+"""Action selection over table rows ``q[..., A]``: Boltzmann (softmax) and epsilon-greedy.
+
+Each function draws all the noise it needs for every row in one call, so a team of agents
+costs one random draw, not one per agent.
+"""
 
 from __future__ import annotations
 
@@ -6,34 +10,36 @@ import jax
 import jax.numpy as jnp
 
 
-def softmax_action(key: jax.Array, q_row: jax.Array, temperature: jax.Array) -> jax.Array:
+def softmax_action(key: jax.Array, q_rows: jax.Array, temperature: jax.Array) -> jax.Array:
     """Sample a with probability proportional to exp(Q(s, a) / T) (Sutton and Barto, eq. 2.11).
 
-    Sampled by the Gumbel-max trick, so no normalising sum is needed."""
-    return jax.random.categorical(key, q_row / temperature, axis=-1)
+    ``temperature`` broadcasts against ``q_rows[..., 0]``. Sampled by the Gumbel-max trick,
+    so no normalising sum is needed."""
+    gumbel = jax.random.gumbel(key, q_rows.shape)
+    return jnp.argmax(q_rows / jnp.expand_dims(temperature, -1) + gumbel, axis=-1)
 
 
-def greedy_action(key: jax.Array, q_row: jax.Array) -> jax.Array:
+def greedy_action(key: jax.Array, q_rows: jax.Array) -> jax.Array:
     """argmax_a Q(s, a), ties broken uniformly at random.
 
     A fixed tie-break (the first maximum) would send a fresh, all-zero table north every
     time; random ties make it a random walk that walls and traces then shape."""
-    noise = jax.random.uniform(key, q_row.shape)
-    return jnp.argmax(jnp.where(q_row >= q_row.max(-1, keepdims=True), noise, -1.0), axis=-1)
+    noise = jax.random.uniform(key, q_rows.shape)
+    return jnp.argmax(jnp.where(q_rows >= q_rows.max(-1, keepdims=True), noise, -1.0), axis=-1)
 
 
-def epsilon_greedy_action(key: jax.Array, q_row: jax.Array, epsilon: jax.Array) -> jax.Array:
+def epsilon_greedy_action(key: jax.Array, q_rows: jax.Array, epsilon: jax.Array) -> jax.Array:
     """With probability epsilon a uniform action, otherwise the greedy one."""
     k_explore, k_uniform, k_tie = jax.random.split(key, 3)
-    shape = q_row.shape[:-1]
+    shape = q_rows.shape[:-1]
     explore = jax.random.uniform(k_explore, shape) < epsilon
-    uniform = jax.random.randint(k_uniform, shape, 0, q_row.shape[-1])
-    return jnp.where(explore, uniform, greedy_action(k_tie, q_row))
+    uniform = jax.random.randint(k_uniform, shape, 0, q_rows.shape[-1])
+    return jnp.where(explore, uniform, greedy_action(k_tie, q_rows))
 
 
-def select_action(kind: str, key, q_row, temperature, epsilon) -> jax.Array:
+def select_action(kind: str, key, q_rows, temperature, epsilon) -> jax.Array:
     if kind == "softmax":
-        return softmax_action(key, q_row, temperature)
+        return softmax_action(key, q_rows, temperature)
     if kind == "epsilon_greedy":
-        return epsilon_greedy_action(key, q_row, epsilon)
+        return epsilon_greedy_action(key, q_rows, epsilon)
     raise ValueError(f"unknown exploration {kind!r}")

@@ -69,11 +69,14 @@ class QLambdaOptions(Options):
     gamma: float = Field(0.99, ge=0, le=1, description="discount factor")
     lam: float = Field(0.5, ge=0, le=1, alias="lambda", description="trace decay")
     learning_rate: Literal["adaptive", "constant"] = "adaptive"
+    count: Literal["visits", "episodes"] = Field(
+        "visits", description="c(s, a) of the adaptive rate: visits, or episodes with a visit")
     traces: Literal["accumulating", "replacing"] = "accumulating"
     exploration: Literal["softmax", "epsilon_greedy"] = "softmax"
     temperature: float = Field(0.2, gt=0, description="Boltzmann temperature T0")
     temperature_decay: float = Field(
         0.95, gt=0, le=1, description="T = T0 * decay^episodes (per agent); 1 keeps T fixed")
+    temperature_min: float = Field(0.02, ge=0, description="floor of the decaying temperature")
     epsilon: float = Field(0.1, ge=0, le=1, description="epsilon of epsilon-greedy")
     near_window: int = Field(10, ge=1, description="N_t: episodes in near-optimality mean")
 
@@ -93,6 +96,7 @@ class Static:
     steps_per_chunk: int
     n_episodes: int
     learning_rate: str
+    count: str
     traces: str
     exploration: str
     near_window: int
@@ -107,6 +111,7 @@ class Hyper:
     lam: jax.Array
     temperature: jax.Array
     temperature_decay: jax.Array
+    temperature_min: jax.Array
     epsilon: jax.Array
     share: jax.Array  # bool[N, N]: share[i, j] = agent i takes the max with agent j (incl. i=j)
 
@@ -120,8 +125,9 @@ class QLambdaState:
     obs: jax.Array  # [N] current state index
     action: jax.Array  # [N] the action chosen for obs (a of the next update)
     q: jax.Array  # [N, S, A]
-    trace: jax.Array  # [N, S, A]
-    count: jax.Array  # [N, S, A] visits, for the adaptive learning rate
+    trace: jax.Array  # [N, S, A] rate-weighted eligibility alpha(s, a) e(s, a)
+    count: jax.Array  # [N, S, A] c(s, a) of the adaptive learning rate
+    last_episode: jax.Array  # [N, S, A] 1 + last episode that visited (s, a) (0: never)
     episode: jax.Array  # [N] episodes completed
     episode_length: jax.Array  # [N] steps in the running episode
     lengths: jax.Array  # [N, n_episodes] steps of each completed episode (-1: not yet)
@@ -131,9 +137,10 @@ class QLambdaState:
     static: Static = struct.field(pytree_node=False)
 
 
-def _share_matrix(n: int, collaborators) -> np.ndarray:
-    share = np.eye(n, dtype=bool)
-    for i, others in enumerate(collaborators or []):
+def share_matrix(collaborators) -> np.ndarray:
+    """``share[i, j]``: agent i takes the max with agent j (the diagonal included)."""
+    share = np.eye(len(collaborators), dtype=bool)
+    for i, others in enumerate(collaborators):
         share[i, others] = True
     return share
 
@@ -181,8 +188,9 @@ class QLambda:
             lam=jnp.float32(options.lam),
             temperature=jnp.float32(options.temperature),
             temperature_decay=jnp.float32(options.temperature_decay),
+            temperature_min=jnp.float32(options.temperature_min),
             epsilon=jnp.float32(options.epsilon),
-            share=jnp.asarray(_share_matrix(num_agents, self.collaborators(options, num_agents))),
+            share=jnp.asarray(share_matrix(self.collaborators(options, num_agents))),
         )
 
     # -- API ---------------------------------------------------------------------------
@@ -196,6 +204,7 @@ class QLambda:
             steps_per_chunk=config.steps_per_chunk,
             n_episodes=config.n_episodes,
             learning_rate=config.learning_rate,
+            count=config.count,
             traces=config.traces,
             exploration=config.exploration,
             near_window=config.near_window,
@@ -216,6 +225,9 @@ class QLambda:
             q=zeros,
             trace=zeros,
             count=zeros,
+            # only the "episodes" count reads it; a 1x1 stub per agent otherwise
+            last_episode=jnp.zeros(zeros.shape if config.count == "episodes" else (n, 1, 1),
+                                   jnp.int32),
             episode=jnp.zeros(n, jnp.int32),
             episode_length=jnp.zeros(n, jnp.int32),
             lengths=jnp.full((n, config.n_episodes), -1, jnp.int32),
@@ -227,11 +239,17 @@ class QLambda:
 
     @staticmethod
     def _select(static: Static, key, q_rows, hyper: Hyper, episode):
-        keys = jax.random.split(key, q_rows.shape[0])
-        temperature = hyper.temperature * hyper.temperature_decay ** episode
-        return jax.vmap(select_action, in_axes=(None, 0, 0, 0, None))(
-            static.exploration, keys, q_rows, temperature, hyper.epsilon
-        ).astype(jnp.int32)
+        temperature = jnp.maximum(hyper.temperature * hyper.temperature_decay ** episode,
+                                  hyper.temperature_min)
+        return select_action(static.exploration, key, q_rows, temperature,
+                             hyper.epsilon).astype(jnp.int32)
+
+    @staticmethod
+    def _rate(static: Static, hyper: Hyper, count):
+        """alpha(s, a) = alpha0 / (1 + c(s, a)) (paper 002 Sec. 2.2), or alpha0 if constant."""
+        if static.learning_rate == "adaptive":
+            return hyper.alpha0 / (1.0 + count)
+        return jnp.broadcast_to(hyper.alpha0, jnp.shape(count))
 
     def learning(self, state: QLambdaState) -> jax.Array:
         """bool[N]: agents that are active and still have episodes to learn."""
@@ -254,29 +272,39 @@ class QLambda:
         delta = reward + bootstrap - q[agents, s, a]
         delta = jnp.where(learning, delta, 0.0)
 
-        visit = (jax.nn.one_hot(s, q.shape[1], dtype=bool)[:, :, None]
-                 & jax.nn.one_hot(a, q.shape[2], dtype=bool)[:, None, :]
-                 & learning[:, None, None])
+        # Traces are kept rate-weighted, w = alpha(s, a) e(s, a), so an update reads two dense
+        # tables (Q, w) and the counts are touched only at the visited pair.
+        count, last_episode, w = state.count, state.last_episode, state.trace
+        c_before = count[agents, s, a]
+        if st.count == "visits":
+            c_used = c_before
+            count = count.at[agents, s, a].add(learning)
+        else:  # c = episodes before this one in which (s, a) was visited
+            first = last_episode[agents, s, a] != state.episode + 1
+            c_used = c_before - ~first
+            count = count.at[agents, s, a].add(learning & first)
+            last_episode = last_episode.at[agents, s, a].set(
+                jnp.where(learning, state.episode + 1, last_episode[agents, s, a]))
+        alpha = self._rate(st, hp, c_used)
         if st.traces == "replacing":
-            trace = jnp.where(visit, 1.0, state.trace)
+            w = w.at[agents, s, a].set(jnp.where(learning, alpha, w[agents, s, a]))
         else:
-            trace = state.trace + visit
-        if st.learning_rate == "adaptive":
-            alpha = hp.alpha0 / (1.0 + state.count)
-        else:
-            alpha = hp.alpha0
-        count = state.count + visit
-        q_own = q + alpha * delta[:, None, None] * trace
+            w = w.at[agents, s, a].add(jnp.where(learning, alpha, 0.0))
+        q_own = q + delta[:, None, None] * w
         # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators.
+        # (q_own = q for agents not learning: their delta is 0.)
         q_shared = jnp.where(hp.share[:, :, None, None], q_own[None], -jnp.inf).max(axis=1)
         q_new = jnp.where(learning[:, None, None], q_shared, q)
 
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
-        rows = jnp.where(done[:, None], q_new[agents, obs], q[agents, obs])
+        rows = jnp.where(done[:, None], q_new[agents, obs], next_rows)  # obs = s' if not done
         action = self._select(st, k_act, rows, hp, state.episode + (done & learning))
         greedy_next = next_rows[agents, action] >= best_next
         keep = learning & ~done & greedy_next
-        trace = jnp.where(keep[:, None, None], hp.gamma * hp.lam * trace, 0.0)
+        w = jnp.where(keep[:, None, None], hp.gamma * hp.lam * w, 0.0)
+        if st.count == "visits":  # the visited pair's rate drops for the steps to come
+            ratio = self._rate(st, hp, c_before + 1) / alpha
+            w = w.at[agents, s, a].multiply(jnp.where(learning, ratio, 1.0))
 
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
@@ -295,8 +323,9 @@ class QLambda:
             obs=obs,
             action=action,
             q=q_new,
-            trace=trace,
+            trace=w,
             count=count,
+            last_episode=last_episode,
             episode=state.episode + ended,
             episode_length=jnp.where(ended, 0, episode_length),
             lengths=lengths,
@@ -321,7 +350,7 @@ class QLambda:
         check = getattr(env, "greedy_is_optimal", None)
         if check is None:
             return jnp.zeros(q.shape[0], bool)
-        return jax.vmap(check)(jnp.argmax(q, axis=-1))
+        return jax.vmap(check)(q)
 
     def train_chunk(self, state: QLambdaState):
         start_episode = state.episode
@@ -357,17 +386,25 @@ class QLambda:
         opt = convergence.episodes_to_optimality(greedy)
         near = convergence.near_optimality(lengths, state.static.near_window)
         out = {"num_runs": int(greedy.shape[0]), "agents": []}
+
+        def stat(x, fn):
+            x = x[np.isfinite(x)]
+            return float(fn(x)) if len(x) > 1 or (len(x) == 1 and fn is np.mean) else None
+
+        def std(x):
+            return x.std(ddof=1)
+
         for i in range(greedy.shape[1]):
             if not active[:, i].any():
                 continue
             converged = opt[:, i] <= greedy.shape[2]
             out["agents"].append({
                 "agent": i,
-                "steps_to_optimality_mean": float(opt[:, i].mean()),
-                "steps_to_optimality_std": float(opt[:, i].std(ddof=1)) if len(opt) > 1 else 0.0,
-                "steps_to_near_optimality_mean": float(near[:, i].mean()),
-                "steps_to_near_optimality_std":
-                    float(near[:, i].std(ddof=1)) if len(near) > 1 else 0.0,
+                "episodes_completed_mean": float(np.asarray(state.episode)[:, i].mean()),
+                "steps_to_optimality_mean": stat(opt[:, i].astype(float), np.mean),
+                "steps_to_optimality_std": stat(opt[:, i].astype(float), std),
+                "steps_to_near_optimality_mean": stat(near[:, i], np.mean),
+                "steps_to_near_optimality_std": stat(near[:, i], std),
                 "greedy_optimal_at_end": float(greedy[:, i, -1].mean()),
                 "runs_never_converged": int((~converged).sum()),
             })

@@ -1,0 +1,83 @@
+"""The command line: exit codes, one-line errors, and a smoke run of every subcommand."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from jaxmarl_lab.cli import main
+from conftest import ROOT
+
+CONFIG = f"{ROOT}/configs/gridworld_cq_lambda.yaml"
+TINY = ["learner.n_episodes=4", "learner.steps_per_chunk=200", "run.num_runs=2",
+        "run.checkpoint_every=1"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["train", "CONFIG", "env.id=gridwrld"], "unknown env id 'gridwrld'; did you mean"),
+    (["train", "CONFIG", "learner.id=cq_lamda"], "unknown learner id 'cq_lamda'"),
+    (["train", "CONFIG", "learner.n_episodes=-5"], "learner.n_episodes = -5 is not allowed"),
+    (["train", "CONFIG", "learner.lambda=1.5"], "learner.lambda = 1.5 is not allowed"),
+    (["train", "CONFIG", "learner.gama=0.9"], "unknown key 'learner.gama'; did you mean"),
+    (["train", "CONFIG", "runs.num_runs=2"], "unknown key 'runs'; did you mean 'run'"),
+    (["train", "CONFIG", "env.num_agents=two"], "env.num_agents = 'two' is not allowed"),
+    (["train", "CONFIG", "learner.alpha0=0"], "learner.alpha0 = 0 is not allowed"),
+    (["train", "MALFORMED"], "is not valid YAML"),
+    (["train", "missing.yaml"], "does not exist"),
+    (["train", "--resume", "NOT_A_RUN"], "is not a run"),
+    (["evaluate", "NOT_A_RUN"], "is not a run"),
+    (["reproduce", "cq-lambda-gridwrld"], "did you mean 'cq-lambda-gridworld'"),
+    (["reproduce", "cq-lambda-gridworld", "--runs", "0"], "must be at least 1"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_one_line_exit_2_nothing_written(argv, words, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "MALFORMED").write_text("env: {id: gridworld\nlearner: [")
+    (tmp_path / "NOT_A_RUN").mkdir()
+    argv = [CONFIG if a == "CONFIG" else a for a in argv]
+    assert main(argv + ([f"run.out_dir={tmp_path}/runs"] if argv[0] == "train" and
+                        "--resume" not in argv else [])) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and words in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_train_resume_evaluate_smoke(tmp_path, capsys):
+    out = tmp_path / "runs"
+    args = ["train", CONFIG, *TINY, f"run.out_dir={out}", "run.name=smoke", "--quiet"]
+    assert main(args + ["run.max_chunks=2"]) == 0
+    run_dir = out / "gridworld_cq_lambda" / "smoke"
+    assert json.loads((run_dir / "summary.json").read_text())["finished"] is False
+    assert main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["finished"] is True
+    assert main(["train", "--resume", str(run_dir), "learner.gamma=0.5"]) == 2
+    assert "only run.* keys" in capsys.readouterr().err
+    assert main(["evaluate", str(run_dir), "--episodes", "3"]) == 0
+    ev = json.loads((run_dir / "summary.json").read_text())["evaluation"]
+    assert ev["episodes_per_run"] == 3 and len(ev["agents"]) == 2
+    assert 0.0 <= ev["agents"][0]["success_rate"] <= 1.0
+    # the same name twice is refused before anything is written
+    assert main(args) == 2
+
+
+def test_reproduce_smoke(tmp_path):
+    assert main(["reproduce", "cq-lambda-gridworld", "--runs", "3", "--out", str(tmp_path),
+                 "--quiet"]) == 0
+    (out,) = (tmp_path / "reproduce" / "cq-lambda-gridworld").iterdir()
+    names = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    assert {"summary.json", "tables/table1.csv", "tables/table2.csv", "tables/tables.md",
+            "figures/convergence.png", "figures/greedy_optimal.png"} <= names
+    assert (out / "tables" / "table2.csv").read_text().count("\n") == 11
+    assert "17.02" in (out / "tables" / "tables.md").read_text()
+
+
+def test_list_and_module_entry_point():
+    proc = subprocess.run([sys.executable, "-m", "jaxmarl_lab", "list"], capture_output=True,
+                          text=True, cwd=ROOT, check=True)
+    for name in ("gridworld", "q_lambda", "cq_lambda", "cq-lambda-gridworld"):
+        assert name in proc.stdout
+    assert "configs/gridworld_cq_lambda.yaml" in proc.stdout

@@ -1,0 +1,37 @@
+import pytest
+
+from jaxmarl_lab.core.config import apply_overrides, load_config, parse_overrides
+from jaxmarl_lab.core.errors import ConfigError
+from conftest import ROOT
+
+
+def test_overrides_are_yaml_typed():
+    parsed = parse_overrides(["learner.gamma=0.9", "run.name=abc", "env.num_agents=3",
+                              "learner.collaborators=[[1, 2], [], []]", "run.max_chunks=null"])
+    data = apply_overrides({"learner": {"gamma": 0.99}}, parsed)
+    assert data["learner"]["gamma"] == 0.9 and data["env"]["num_agents"] == 3
+    assert data["learner"]["collaborators"] == [[1, 2], [], []]
+    assert data["run"] == {"name": "abc", "max_chunks": None}
+
+
+def test_resolved_config_fills_defaults():
+    cfg = load_config(f"{ROOT}/configs/gridworld_cq_lambda.yaml", ["run.num_runs=2"])
+    assert cfg.data["learner"]["lambda"] == 0.5 and cfg.data["learner"]["alpha0"] == 0.95
+    assert cfg.data["run"]["num_runs"] == 2 and cfg.data["env"]["num_agents"] == 2
+    assert cfg.learner_options.lam == 0.5
+
+
+@pytest.mark.parametrize("override, words", [
+    ("learner.lambda=1.5", "learner.lambda = 1.5 is not allowed"),
+    ("learner.gama=0.9", "unknown key 'learner.gama'; did you mean 'gamma'"),
+    ("learner.collaborators=[[0], []]", "learner.collaborators[0]"),
+    ("learner.collaborators=[[1]]", "one list per agent"),
+    ("run.num_runs=0", "run.num_runs = 0 is not allowed"),
+    ("env.num_active=3", "at most num_agents"),
+    ("learner.exploration=greedy", "learner.exploration = 'greedy' is not allowed"),
+    ("oops", "not of the form a.b=value"),
+])
+def test_bad_values_give_one_sentence(override, words):
+    with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")) as e:
+        load_config(f"{ROOT}/configs/gridworld_cq_lambda.yaml", [override])
+    assert "\n" not in str(e.value)

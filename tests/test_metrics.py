@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from jaxmarl_lab.metrics.convergence import episodes_to_optimality, near_optimality
+from jaxmarl_lab.metrics.stats import describe, improvement, welch, wilson_interval
+
+
+def test_episodes_to_optimality_is_the_start_of_the_final_optimal_streak():
+    g = np.array([[0, 1, 0, 1, 1, 1],   # optimal from episode 4 on
+                  [1, 1, 1, 1, 1, 1],   # from the first
+                  [1, 1, 1, 1, 1, 0],   # not optimal at the end: censored at 7
+                  [0, 0, 0, 0, 0, 1]], bool)
+    np.testing.assert_array_equal(episodes_to_optimality(g), [4, 1, 7, 6])
+
+
+def test_near_optimality_means_the_last_completed_episodes():
+    lengths = np.array([[50, 30, 20, 14, 16], [40, 14, 18, -1, -1], [-1, -1, -1, -1, -1]])
+    out = near_optimality(lengths, 2)
+    np.testing.assert_allclose(out[:2], [15.0, 16.0])
+    assert np.isnan(out[2])
+
+
+def test_statistics_match_scipy():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(10, 2, 40), rng.normal(11, 3, 30)
+    ref = sps.ttest_ind(a, b, equal_var=False)
+    got = welch(a, b)
+    assert got["p"] == pytest.approx(ref.pvalue) and got["t"] == pytest.approx(ref.statistic)
+    d = describe(a)
+    half = sps.t.ppf(0.975, 39) * a.std(ddof=1) / np.sqrt(40)
+    assert d["ci_high"] - d["mean"] == pytest.approx(half)
+    assert improvement(68.4, 56.8) == pytest.approx(16.96, abs=0.01)
+    low, high = wilson_interval(50, 100)
+    assert low < 0.5 < high and high - low == pytest.approx(0.192, abs=0.002)

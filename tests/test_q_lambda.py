@@ -1,0 +1,155 @@
+"""The Q(lambda) / CQ(lambda) update on hand-computed cases and against a plain reference."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxmarl_lab
+from jaxmarl_lab.core.config import validate_model
+from jaxmarl_lab.core.registry import learner_spec
+
+W, E = 1, 3
+CORRIDOR = "S..T"  # states 0 1 2 3 in one row; the target is 3 steps east
+
+
+def setup(learner_id="q_lambda", num_agents=1, map=CORRIDOR, **options):
+    env, params = jaxmarl_lab.make("gridworld", map=map, num_agents=num_agents)
+    spec = learner_spec(learner_id)
+    opts = validate_model(spec.options, {"exploration": "epsilon_greedy", "epsilon": 0.0,
+                                         "gamma": 0.9, "lambda": 0.5, **options})
+    learner = spec.learner
+    return learner, learner.init(jax.random.PRNGKey(0), env, params, opts)
+
+
+def test_one_step_update_and_trace_by_hand():
+    learner, state = setup()
+    state = state.replace(q=state.q.at[0, 1, E].set(0.5), action=jnp.array([E]))
+    state, _ = learner.update(state)
+    # delta = 0 + 0.9 * max Q(1, .) - Q(0, E) = 0.45; alpha = 0.95 / (1 + 0)
+    assert state.q[0, 0, E] == pytest.approx(0.95 * 0.45)
+    assert int(state.obs[0]) == 1 and int(state.action[0]) == E  # greedy at state 1
+    assert state.count[0, 0, E] == 1
+    # trace e(0, E) = gamma * lambda = 0.45, stored times the new rate 0.95 / 2
+    assert state.trace[0, 0, E] == pytest.approx(0.475 * 0.45)
+    np.testing.assert_array_equal(np.count_nonzero(state.q), 2)
+
+    state, _ = learner.update(state)  # 1 --E--> 2: delta = 0 - Q(1, E) = -0.5
+    assert state.q[0, 1, E] == pytest.approx(0.5 - 0.5 * 0.95)
+    # the traced pair (0, E) moves by alpha(0, E) * delta * e(0, E)
+    assert state.q[0, 0, E] == pytest.approx(0.4275 - 0.475 * 0.5 * 0.45)
+
+
+def test_terminal_step_no_bootstrap_and_episode_bookkeeping():
+    learner, state = setup()
+    env = state.env
+    state = state.replace(env_state=state.env_state.replace(pos=jnp.array([[0, 2]])),
+                          obs=jnp.array([2]), action=jnp.array([E]),
+                          q=state.q.at[0, 3, :].set(7.0))  # the target's row must not count
+    state, _ = learner.update(state)
+    assert state.q[0, 2, E] == pytest.approx(0.95 * 1.0)
+    assert int(state.episode[0]) == 1 and int(state.lengths[0, 0]) == 1
+    assert int(state.obs[0]) == env.state_index(*env.start)
+    np.testing.assert_array_equal(state.trace, 0.0)
+
+
+def test_exploratory_action_cuts_the_traces():
+    seen = set()
+    for seed in range(40):
+        learner, state = setup(epsilon=1.0)
+        state = state.replace(key=jax.random.PRNGKey(seed), q=state.q.at[0, 1, E].set(0.5),
+                              action=jnp.array([E]))
+        state, _ = learner.update(state)
+        greedy = int(state.action[0]) == E
+        seen.add(greedy)
+        assert bool((state.trace != 0).any()) == greedy
+    assert seen == {True, False}
+
+
+def test_replacing_traces_reset_to_one():
+    learner, state = setup(traces="replacing", learning_rate="constant", alpha0=0.5)
+    state = state.replace(trace=state.trace.at[0, 0, E].set(0.5 * 3.0), action=jnp.array([E]))
+    state, _ = learner.update(state)
+    # e(0, E) was 3; replacing sets it to 1, then it decays by gamma * lambda
+    assert state.trace[0, 0, E] == pytest.approx(0.5 * 0.45)
+
+
+def test_cq_takes_the_max_of_its_collaborators_only():
+    learner, state = setup("cq_lambda", num_agents=2, collaborators=[[1], []])
+    state = state.replace(q=state.q.at[1, 2, E].set(0.8).at[0, 1, W].set(0.7),
+                          action=jnp.array([E, E]))
+    state, _ = learner.update(state)
+    assert state.q[0, 2, E] == pytest.approx(0.8)  # robot 0 reads robot 1
+    assert state.q[1, 1, W] == 0.0  # robot 1 does not read robot 0
+    assert state.q[0, 1, W] == pytest.approx(0.7)
+
+
+def test_default_collaboration_is_robot_one_reading_the_rest():
+    spec = learner_spec("cq_lambda")
+    share = spec.learner.hyper(validate_model(spec.options, {}), 3).share
+    np.testing.assert_array_equal(share, [[1, 1, 1], [0, 1, 0], [0, 0, 1]])
+    plain = learner_spec("q_lambda")
+    np.testing.assert_array_equal(plain.learner.hyper(validate_model(plain.options, {}), 3).share,
+                                  np.eye(3))
+
+
+def reference_run(state, learner, steps, gamma, lam, alpha0, adaptive, count_mode, traces):
+    """Tabular CQ(lambda) written as plainly as possible, fed the JAX learner's actions."""
+    env = state.env
+    nxt, blocked = env.transitions
+    target = env.state_index(*env.target)
+    share = np.asarray(state.hyper.share)
+    n = share.shape[0]
+    q = np.zeros((n, env.num_states, 4))
+    e = np.zeros_like(q)
+    c = np.zeros_like(q)
+    visited_in_episode = np.zeros(q.shape, bool)
+    step = jax.jit(learner.update)
+    for _ in range(steps):
+        s, a = np.asarray(state.obs), np.asarray(state.action)
+        state, _ = step(state)
+        a_next = np.asarray(state.action)
+        q_new = q.copy()
+        for i in range(n):
+            s2 = nxt[s[i], a[i]]
+            r = -1.0 if blocked[s[i], a[i]] else (1.0 if s2 == target else 0.0)
+            terminal = s2 == target
+            delta = r + (0.0 if terminal else gamma * q[i, s2].max()) - q[i, s[i], a[i]]
+            greedy = q[i, s2, a_next[i]] >= q[i, s2].max()
+            if count_mode == "episodes" and not visited_in_episode[i, s[i], a[i]]:
+                c[i, s[i], a[i]] += 1
+                visited_in_episode[i, s[i], a[i]] = True
+            e[i, s[i], a[i]] = 1.0 if traces == "replacing" else e[i, s[i], a[i]] + 1.0
+            if not adaptive:
+                alpha = alpha0
+            elif count_mode == "visits":
+                alpha = alpha0 / (1.0 + c[i])
+            else:
+                alpha = alpha0 / c[i].clip(min=1)  # episodes before this one, plus 1
+            q_new[i] = q[i] + alpha * delta * e[i]
+            if count_mode == "visits":
+                c[i, s[i], a[i]] += 1
+            if terminal or not greedy:
+                e[i] = 0.0
+                if terminal:
+                    visited_in_episode[i] = False
+            else:
+                e[i] *= gamma * lam
+        q = np.stack([q_new[share[i]].max(0) for i in range(n)])
+    return q, state
+
+
+@pytest.mark.parametrize("options", [
+    {"learning_rate": "adaptive", "count": "visits", "traces": "accumulating"},
+    {"learning_rate": "adaptive", "count": "episodes", "traces": "accumulating"},
+    {"learning_rate": "constant", "alpha0": 0.3, "count": "visits", "traces": "replacing"},
+])
+def test_matches_a_plain_reference_implementation(options):
+    learner, state = setup("cq_lambda", num_agents=3, map="S...\n.#..\n...T", epsilon=0.3,
+                           **options)
+    q_ref, state = reference_run(
+        state, learner, 600, gamma=0.9, lam=0.5, alpha0=options.get("alpha0", 0.95),
+        adaptive=options["learning_rate"] == "adaptive", count_mode=options["count"],
+        traces=options["traces"])
+    assert int(state.episode.min()) >= 2  # the comparison crossed episode ends
+    np.testing.assert_allclose(np.asarray(state.q), q_ref, atol=2e-5)

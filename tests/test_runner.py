@@ -1,0 +1,82 @@
+"""Runner: determinism, vmap independence, resume bit for bit, run directory, metrics."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxmarl_lab.core import checkpoint
+from jaxmarl_lab.core.runner import init_states, train
+from conftest import config
+
+
+def leaves_equal(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert len(la) == len(lb)
+    for x, y in zip(la, lb):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_same_seed_twice_is_identical(tiny_cfg):
+    a = train(tiny_cfg, quiet=True).state
+    b = train(tiny_cfg, quiet=True).state
+    leaves_equal(a, b)
+    assert int(np.asarray(a.episode).min()) == 6
+
+
+def test_run_inside_the_batch_equals_the_run_alone(tiny_cfg):
+    batched = train(tiny_cfg, quiet=True).state
+    learner = tiny_cfg.learner_spec.learner
+    alone = init_states(tiny_cfg, run_indices=[2])
+    chunk = jax.jit(jax.vmap(learner.train_chunk))
+    while int(jax.vmap(learner.progress)(alone)[0][0]) < 12:
+        alone, _ = chunk(alone)
+    leaves_equal(jax.tree.map(lambda x: x[2:3], batched), alone)
+
+
+def test_resume_equals_uninterrupted(tiny_cfg, tmp_path):
+    full = train(tiny_cfg, quiet=True)
+    cut = config("gridworld_cq_lambda.yaml",
+                 learner={"n_episodes": 6, "steps_per_chunk": 200},
+                 run={"num_runs": 3, "progress": False, "out_dir": str(tmp_path / "runs"),
+                      "checkpoint_every": 1, "max_chunks": 3, "name": "cut"})
+    first = train(cut, tmp_path / "cut", quiet=True)
+    assert first.chunks == 3 and not first.summary["finished"]
+    from jaxmarl_lab.core.runner import load_run_config
+
+    cfg, _ = load_run_config(tmp_path / "cut", ["run.max_chunks=null"])
+    resumed = train(cfg, tmp_path / "cut", resume=True, quiet=True)
+    assert resumed.summary["finished"] and resumed.chunks == full.chunks
+    leaves_equal(full.state, resumed.state)
+    lines = [json.loads(x) for x in (tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["chunk"] for x in lines] == list(range(1, full.chunks + 1))
+
+
+def test_run_directory_layout_and_metrics(tiny_cfg, tmp_path):
+    run_dir = tmp_path / "run"
+    result = train(tiny_cfg, run_dir, quiet=True)
+    assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "metrics.jsonl",
+                                                   "checkpoints", "summary.json"}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["finished"] and summary["num_runs"] == 3
+    assert {a["agent"] for a in summary["agents"]} == {0, 1}
+    first = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[0])
+    assert first["chunk"] == 1 and [r["run"] for r in first["runs"]] == [0, 1, 2]
+    assert "episodes/agent1" in first["runs"][0] and "mean_abs_td/agent0" in first["runs"][0]
+    mgr = checkpoint.manager(run_dir / "checkpoints", 3)
+    restored, meta = checkpoint.restore(mgr, init_states(tiny_cfg))
+    assert meta["chunk"] == result.chunks and meta["config"]["learner"]["id"] == "cq_lambda"
+    leaves_equal(restored, result.state)
+
+
+def test_non_finite_values_stop_the_run(tmp_path):
+    cfg = config("gridworld_cq_lambda.yaml",
+                 env={"reward_target": float("inf")},
+                 learner={"n_episodes": 3, "steps_per_chunk": 200},
+                 run={"num_runs": 2, "progress": False, "checkpoint_every": 1})
+    from jaxmarl_lab.core.errors import NonFiniteError
+
+    with pytest.raises(NonFiniteError, match="non-finite value in") as info:
+        train(cfg, tmp_path / "nan", quiet=True)
+    assert info.value.run in (0, 1) and info.value.step > 0
