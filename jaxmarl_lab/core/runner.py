@@ -59,9 +59,9 @@ def _nonfinite(tree) -> tuple[str, int] | None:
     """(leaf name, run index) of the first non-finite float value, or None."""
     flat = jax.tree_util.tree_flatten_with_path(tree)[0]
     for path, leaf in flat:
-        arr = np.asarray(leaf)
-        if not np.issubdtype(arr.dtype, np.floating):
+        if not np.issubdtype(leaf.dtype, np.floating):
             continue
+        arr = np.asarray(leaf)
         bad = ~np.isfinite(arr.reshape(arr.shape[0], -1)) if arr.ndim else ~np.isfinite(arr)
         if bad.any():
             run = int(np.argwhere(bad.reshape(bad.shape[0], -1).any(-1))[0, 0]) if arr.ndim else 0
@@ -136,16 +136,17 @@ class RunBatch:
         """One chunk of every group: (host metrics, run id of each row or None for padding
         and finished runs, (name, run) of a non-finite value or None)."""
         all_metrics, run_ids, bad = [], [], None
-        for k, (runs, real, work) in enumerate(self.groups):
-            was_live = real & (self.done[runs] < self.planned[runs])
-            work, metrics = chunk_fn(work)
+        was_live = [real & (self.done[runs] < self.planned[runs]) for runs, real, _ in self.groups]
+        # dispatch every group before reading any result back, so the host work overlaps
+        outputs = [chunk_fn(work) for _, _, work in self.groups]
+        for k, ((runs, real, _), (work, metrics)) in enumerate(zip(self.groups, outputs)):
             metrics = jax.device_get(metrics)
             found = _nonfinite(metrics) or _nonfinite(work)
             bad = bad or (found and (found[0], int(runs[found[1]])))
             self.done[runs] = np.asarray(self.progress_fn(work)[0])
             self.groups[k] = (runs, real, work)
             all_metrics.append(metrics)
-            run_ids += [int(r) if ok else None for r, ok in zip(runs, was_live)]
+            run_ids += [int(r) if ok else None for r, ok in zip(runs, was_live[k])]
         metrics = jax.tree.map(lambda *xs: np.concatenate(xs), *all_metrics)
         if not bad and -(-len(self.live()) // self.group_size) < len(self.groups):
             self._pack()
