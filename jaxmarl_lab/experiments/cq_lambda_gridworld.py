@@ -42,6 +42,7 @@ PAPER_LEARNER = {
     "temperature": 0.2,
     "temperature_decay": 0.95,
     "temperature_min": 0.02,
+    "steps_per_chunk": 500,
 }
 
 #: Table 1 of the paper: (model set, robot) -> (strategy, opt mean, opt std, near mean, near std)
@@ -204,7 +205,7 @@ def _figures(results, folder: Path) -> None:
     panels, greedy_panels = [], []
     for label, n in (("I", 2), ("II", 3)):
         res = results[label]
-        names = ["robot 1 CQ(lambda)"] + [f"robot {i + 1} Q(lambda)" for i in range(1, n)]
+        names = ["robot 1 CQ(λ)"] + [f"robot {i + 1} Q(λ)" for i in range(1, n)]
         panels.append({"title": f"model set {label} ({n} robots)",
                        "curves": [(names[i], res["lengths"][:, i]) for i in range(n)]})
         greedy_panels.append({"title": f"model set {label} ({n} robots)",
