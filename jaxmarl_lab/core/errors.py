@@ -22,7 +22,7 @@ class NonFiniteError(RuntimeError):
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
-    """' (did you mean 'x' or 'y'?)' for the closest choices, or a list of all when none is close."""
+    """"did you mean 'x' or 'y'?" for the closest choices, or all of them when none is close."""
     choices = sorted(choices)
     close = difflib.get_close_matches(name, choices, n=3, cutoff=0.5)
     if close:

@@ -172,19 +172,24 @@ class RunBatch:
 
 #: State bytes per CPU device that keep a group in cache: measured best on these machines
 #: (2 agents: 64 runs per device; 3 agents: 32; docs/benchmarks.md).
-CPU_GROUP_BYTES = 3 << 19  # 1.5 MiB
+CPU_GROUP_BYTES = 1 << 20
 
 
 def group_size(cfg: Resolved, state) -> int:
     """Runs per compiled call: ``run.group_size``; on a GPU all runs; on a CPU as many runs
-    per device as fit in :data:`CPU_GROUP_BYTES` (a power of two)."""
+    per device as fit in :data:`CPU_GROUP_BYTES` (a power of two). A run's size is what its
+    learner's ``working_set_bytes`` says each step touches, else its whole state."""
     if cfg.run.group_size is not None:
         return cfg.run.group_size
     if jax.default_backend() != "cpu":
         return cfg.run.num_runs
-    per_run = sum(x.nbytes for x in jax.tree.leaves(state)) // cfg.run.num_runs
+    learner = cfg.learner_spec.learner
+    if hasattr(learner, "working_set_bytes"):
+        per_run = learner.working_set_bytes(state) // cfg.run.num_runs
+    else:
+        per_run = sum(x.nbytes for x in jax.tree.leaves(state)) // cfg.run.num_runs
     per_device = 1 << max(0, (CPU_GROUP_BYTES // max(per_run, 1)).bit_length() - 1)
-    return per_device * len(jax.devices())
+    return min(per_device * len(jax.devices()), cfg.run.num_runs)
 
 
 def new_run_dir(cfg: Resolved) -> Path:

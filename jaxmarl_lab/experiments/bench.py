@@ -1,8 +1,9 @@
 """``jaxmarl-lab bench``: throughput numbers, compile time apart from run time.
 
 Entries so far: grid-world CQ(lambda) training (2 robots, paper 002) at 1, 64 and 1024
-parallel runs, as learning updates per second (one update = one robot's env step and its
-Q(lambda) update). Each figure is the median of ``repeats`` timed chunks after a warm-up
+parallel runs as one vmapped call, and 1024 runs the way the runner runs them (cache-sized
+groups, see core/runner.py), as learning updates per second (one update = one robot's env
+step and its Q(lambda) update). Each figure is the median of ``repeats`` timed chunks after a warm-up
 chunk that also measures the compile, with the spread (min-max) beside it.
 """
 
@@ -18,7 +19,7 @@ import jax
 
 from jaxmarl_lab.core.config import Resolved
 from jaxmarl_lab.core.devices import place_runs
-from jaxmarl_lab.core.runner import init_states
+from jaxmarl_lab.core.runner import group_size, init_states
 
 
 def _gridworld_config(runs: int, steps: int) -> Resolved:
@@ -30,27 +31,38 @@ def _gridworld_config(runs: int, steps: int) -> Resolved:
     })
 
 
-def bench_gridworld(runs: int, steps: int, repeats: int) -> dict:
+def bench_gridworld(runs: int, steps: int, repeats: int, grouped: bool = False) -> dict:
+    """Training throughput of ``runs`` runs: one vmapped call, or (``grouped``) the runner's
+    cache-sized groups called one after another."""
     cfg = _gridworld_config(runs, steps)
     learner = cfg.learner_spec.learner
-    state = place_runs(init_states(cfg))
+    state = init_states(cfg)
+    size = group_size(cfg, state) if grouped else runs
+    groups = [place_runs(jax.tree.map(lambda x, k=k: x[k:k + size], state))
+              for k in range(0, runs, size)]
     chunk = jax.jit(jax.vmap(learner.train_chunk))
     t0 = time.perf_counter()
-    compiled = chunk.lower(state).compile()
+    compiled = chunk.lower(groups[0]).compile()
     compile_s = time.perf_counter() - t0
-    state, _ = compiled(state)  # warm-up
-    jax.block_until_ready(state)
+
+    def one_chunk(groups):
+        out = [compiled(g)[0] for g in groups]
+        jax.block_until_ready(out)
+        return out
+
+    groups = one_chunk(groups)  # warm-up
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        state, _ = compiled(state)
-        jax.block_until_ready(state)
+        groups = one_chunk(groups)
         times.append(time.perf_counter() - t0)
     updates = runs * 2 * steps
     rates = sorted(updates / t for t in times)
+    how = f", in groups of {size}" if grouped else ""
     return {
-        "name": f"gridworld cq_lambda train, {runs} runs x 2 robots",
+        "name": f"gridworld cq_lambda train, {runs} runs x 2 robots{how}",
         "runs": runs,
+        "group_size": size,
         "compile_s": round(compile_s, 3),
         "updates_per_s": round(statistics.median(rates)),
         "updates_per_s_min": round(rates[0]),
@@ -62,11 +74,11 @@ def bench_gridworld(runs: int, steps: int, repeats: int) -> dict:
 def run_bench(quick: bool = False, json_path: str | None = None) -> list[dict]:
     repeats = 3 if quick else 5
     results = []
-    for runs in (1, 64, 1024):
+    for runs, grouped in ((1, False), (64, False), (1024, False), (1024, True)):
         steps = 2000 if runs < 1024 else 500
-        results.append(bench_gridworld(runs, steps, repeats))
+        results.append(bench_gridworld(runs, steps, repeats, grouped))
         r = results[-1]
-        print(f"{r['name']:48s} {r['updates_per_s']:>12,} updates/s "
+        print(f"{r['name']:64s} {r['updates_per_s']:>10,} updates/s "
               f"[{r['updates_per_s_min']:,} - {r['updates_per_s_max']:,}]  "
               f"compile {r['compile_s']:.2f} s", flush=True)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -370,6 +370,10 @@ class QLambda:
         }
         return state, metrics
 
+    def working_set_bytes(self, state: QLambdaState) -> int:
+        """Bytes every step reads and writes: the tables (the episode records are cold)."""
+        return sum(x.nbytes for x in (state.q, state.trace, state.count, state.last_episode))
+
     def act(self, state: QLambdaState, obs, key=None):
         return jnp.argmax(state.q[jnp.arange(obs.shape[0]), obs], axis=-1).astype(jnp.int32)
 
