@@ -56,8 +56,10 @@ def test_resume_equals_uninterrupted(tiny_cfg, tmp_path):
 def test_run_directory_layout_and_metrics(tiny_cfg, tmp_path):
     run_dir = tmp_path / "run"
     result = train(tiny_cfg, run_dir, quiet=True)
-    assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "metrics.jsonl",
-                                                   "checkpoints", "summary.json"}
+    assert {p.name for p in run_dir.iterdir()} >= {"config.yaml", "metrics.jsonl", "figures",
+                                                   "checkpoints", "summary.json", "summary.md"}
+    assert (run_dir / "figures" / "learning_curve.png").stat().st_size > 10_000
+    assert "steps_to_optimality_mean" in (run_dir / "summary.md").read_text()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["finished"] and summary["num_runs"] == 3
     assert {a["agent"] for a in summary["agents"]} == {0, 1}
@@ -80,3 +82,12 @@ def test_non_finite_values_stop_the_run(tmp_path):
     with pytest.raises(NonFiniteError, match="non-finite value in") as info:
         train(cfg, tmp_path / "nan", quiet=True)
     assert info.value.run in (0, 1) and info.value.step > 0
+
+
+def test_tensorboard_events_are_written(tmp_path):
+    cfg = config("gridworld_cq_lambda.yaml",
+                 learner={"n_episodes": 2, "steps_per_chunk": 200},
+                 run={"num_runs": 2, "progress": False, "tensorboard": True})
+    train(cfg, tmp_path / "tb", quiet=True)
+    events = list((tmp_path / "tb" / "tensorboard").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0

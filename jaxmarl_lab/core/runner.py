@@ -317,18 +317,52 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     }
     if run_dir is not None:
         write_summary(run_dir, summary)
+        if hasattr(learner, "report"):
+            learner.report(state, run_dir)
     return TrainResult(state=state, run_dir=run_dir, chunks=chunks_done, summary=summary)
 
 
 def write_summary(run_dir: Path, updates: dict) -> dict:
-    """Merge ``updates`` into ``run_dir/summary.json`` (written atomically)."""
+    """Merge ``updates`` into ``run_dir/summary.json`` (written atomically) and render
+    ``summary.md`` from it."""
     path = Path(run_dir) / "summary.json"
     summary = json.loads(path.read_text()) if path.exists() else {}
     summary.update(updates)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     os.replace(tmp, path)
+    (Path(run_dir) / "summary.md").write_text(summary_markdown(summary))
     return summary
+
+
+def summary_markdown(summary: dict) -> str:
+    """Scalars as a two-column table, lists of per-agent dicts as one table each."""
+    lines = [f"# {summary.get('experiment', 'run')}", "", "| key | value |", "|---|---|"]
+    tables = []
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            value = {k: v for k, v in value.items() if not isinstance(v, list | dict)} | {
+                "agents": value.get("agents")}
+            tables.append((key, value.pop("agents") or []))
+            lines += [f"| {key}.{k} | {_fmt(v)} |" for k, v in value.items()]
+        elif isinstance(value, list):
+            tables.append((key, value))
+        else:
+            lines.append(f"| {key} | {_fmt(value)} |")
+    for title, rows in tables:
+        if not rows or not isinstance(rows[0], dict):
+            continue
+        cols = list(rows[0])
+        lines += ["", f"## {title}", "", "| " + " | ".join(cols) + " |",
+                  "|" + "---|" * len(cols)]
+        lines += ["| " + " | ".join(_fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "" if value is None else str(value)
 
 
 def remove_partial(run_dir: Path) -> None:

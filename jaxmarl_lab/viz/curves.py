@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -12,9 +13,13 @@ import numpy as np  # noqa: E402
 
 
 def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean and normal 95% interval of the mean over axis 0."""
-    mean = values.mean(0)
-    half = 1.96 * values.std(0, ddof=1) / np.sqrt(values.shape[0]) if len(values) > 1 else 0
+    """Mean and normal 95% interval of the mean over axis 0; NaN entries (missing) skipped."""
+    count = np.isfinite(values).sum(0)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(values, 0)
+        std = np.nanstd(values, 0, ddof=1) if len(values) > 1 else np.zeros_like(mean)
+        half = np.where(count > 1, 1.96 * std / np.sqrt(count), 0.0)
     return mean, mean - half, mean + half
 
 

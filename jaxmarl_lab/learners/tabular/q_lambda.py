@@ -27,17 +27,20 @@ Choices where the papers are silent (docs/gridworld.md has the reasons):
 
 * ``c_i(s, a)`` counts visits of (s, a), the times it was the updated pair, not every trace
   update (with traces, "updated" would count almost every recent pair at every step).
+  Option ``count: episodes``: the earlier episodes in which (s, a) was visited.
 * The max of eq. (4) is taken over the whole table after each step ("for all (s, a)" in
   Fig. 1); entries nobody changed already satisfy it, so this equals taking it over the
   updated pairs only.
 * Training of an agent stops after ``n_episodes`` episodes; its tables freeze and stay
   readable by its collaborators. A run is finished when all its active agents are.
 * A truncated episode (env time limit) counts as an episode; its last update bootstraps.
-* The papers give no softmax temperature. T = T0 decay^k after k episodes, T0 = 0.2,
-  decay = 0.95: a fixed low T traps the agent in loops of slightly negative values (the -1
-  of wall hits spreads along the traces), a fixed high T never lets the behaviour settle.
-* Traces are dense ``[S, A]`` arrays: exact, and measured faster here than a truncated
-  trace list for the 121x4 grid world.
+* The papers give no softmax temperature. T = max(T0 decay^k, T_min) after k episodes,
+  T0 = 0.2, decay = 0.95, T_min = 0.02: a fixed low T traps the agent in loops of slightly
+  negative values (the -1 of wall hits spreads along the traces), a fixed high T never
+  lets the behaviour settle.
+* Traces are dense ``[S, A]`` arrays, exact, stored as ``alpha(s, a) e(s, a)`` so an update
+  reads two dense tables and touches the counts only at the visited pair; measured as fast
+  here as a truncated trace list for the 121x4 grid world.
 """
 
 from __future__ import annotations
@@ -369,6 +372,19 @@ class QLambda:
             "collisions": per_step["collisions"].sum(0),
         }
         return state, metrics
+
+    def report(self, state: QLambdaState, run_dir) -> None:
+        """figures/learning_curve.png: steps per episode per agent, mean and 95% band."""
+        from jaxmarl_lab.viz.curves import learning_curves
+
+        lengths = np.asarray(state.lengths, float)
+        lengths[lengths < 0] = np.nan
+        active = np.asarray(state.env_state.active).any(0)
+        curves = [(f"agent {i}", lengths[:, i]) for i in range(lengths.shape[1]) if active[i]]
+        optimum = getattr(state.env, "shortest_path_length", None)
+        learning_curves([{"title": f"{lengths.shape[0]} runs", "curves": curves}],
+                        run_dir / "figures" / "learning_curve.png", "steps per episode",
+                        logy=True, hline=optimum)
 
     def working_set_bytes(self, state: QLambdaState) -> int:
         """Bytes every step reads and writes: the tables (the episode records are cold)."""
