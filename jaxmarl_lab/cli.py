@@ -100,8 +100,10 @@ def _cmd_train(args) -> int:
         run_dir = new_run_dir(cfg)
         try:
             result = train(cfg, run_dir, quiet=args.quiet)
-        except ConfigError:
-            remove_partial(run_dir)
+        except BaseException:
+            # a directory without a checkpoint can be neither resumed nor reused: remove it
+            if not any((run_dir / "checkpoints").glob("[0-9]*")):
+                remove_partial(run_dir)
             raise
     print(json.dumps({k: v for k, v in result.summary.items() if not isinstance(v, list | dict)}))
     print(f"run directory: {result.run_dir}")

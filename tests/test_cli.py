@@ -30,11 +30,13 @@ TINY = ["learner.n_episodes=4", "learner.steps_per_chunk=200", "run.num_runs=2",
     (["reproduce", "cq-lambda-gridwrld"], "did you mean 'cq-lambda-gridworld'"),
     (["reproduce", "cq-lambda-gridworld", "--runs", "0"], "must be at least 1"),
     (["frobnicate"], "invalid choice"),
+    (["train", "BINARY"], "is not UTF-8 text"),
 ])
 def test_bad_input_one_line_exit_2_nothing_written(argv, words, tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "MALFORMED").write_text("env: {id: gridworld\nlearner: [")
     (tmp_path / "NOT_A_RUN").mkdir()
+    (tmp_path / "BINARY").write_bytes(b"\xff\xfe\x00bad")
     argv = [CONFIG if a == "CONFIG" else a for a in argv]
     assert main(argv + ([f"run.out_dir={tmp_path}/runs"] if argv[0] == "train" and
                         "--resume" not in argv else [])) == 2
@@ -55,6 +57,8 @@ def test_train_resume_evaluate_smoke(tmp_path, capsys):
     assert summary["finished"] is True
     assert main(["train", "--resume", str(run_dir), "learner.gamma=0.5"]) == 2
     assert "only run.* keys" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run_dir), "run.num_runs=3"]) == 2
+    assert "sets the runs the checkpoint holds" in capsys.readouterr().err
     assert main(["evaluate", str(run_dir), "--episodes", "3"]) == 0
     ev = json.loads((run_dir / "summary.json").read_text())["evaluation"]
     assert ev["episodes_per_run"] == 3 and len(ev["agents"]) == 2
@@ -80,3 +84,21 @@ def test_list_and_module_entry_point():
     for name in ("gridworld", "q_lambda", "cq_lambda", "cq-lambda-gridworld"):
         assert name in proc.stdout
     assert "configs/gridworld_cq_lambda.yaml" in proc.stdout
+
+
+def test_out_dir_that_is_a_file_is_refused(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    assert main(["train", CONFIG, f"run.out_dir={tmp_path}/afile"]) == 2
+    assert "run.out_dir" in capsys.readouterr().err
+
+
+def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):
+    import jaxmarl_lab.core.runner as runner
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("simulated crash before the first checkpoint")
+
+    monkeypatch.setattr(runner, "init_states", boom)
+    with pytest.raises(RuntimeError):
+        main(["train", CONFIG, *TINY, f"run.out_dir={tmp_path}/runs", "--quiet"])
+    assert not any((tmp_path / "runs").rglob("config.yaml"))

@@ -45,6 +45,8 @@ def test_resume_equals_uninterrupted(tiny_cfg, tmp_path):
     assert first.chunks == 3 and not first.summary["finished"]
     from jaxmarl_lab.core.runner import load_run_config
 
+    with open(tmp_path / "cut" / "metrics.jsonl", "a") as f:
+        f.write('{"chunk": 4, "runs": [{"ru')  # a line cut short by a crash
     cfg, _ = load_run_config(tmp_path / "cut", ["run.max_chunks=null"])
     resumed = train(cfg, tmp_path / "cut", resume=True, quiet=True)
     assert resumed.summary["finished"] and resumed.chunks == full.chunks

@@ -31,7 +31,8 @@ class Options(BaseModel):
 
 
 class RunConfig(Options):
-    """How the host loop runs a training job; none of these change array shapes."""
+    """How the host loop runs a training job. Only ``num_runs`` and ``seed`` change what is
+    trained (the state's run axis and its keys); a resume may change any other key."""
 
     seed: int = Field(0, ge=0, description="base seed; run i uses fold_in(PRNGKey(seed), i)")
     num_runs: int = Field(16, ge=1, description="independent runs vmapped in one program")
@@ -129,6 +130,8 @@ def read_yaml(path: str | Path) -> dict:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -106,6 +106,7 @@ class AutoReset(Env):
 
         else:
             any_done = jnp.any(done)
+            done = jnp.broadcast_to(any_done, done.shape)  # everyone's episode ends together
 
             def select(fresh, old):
                 return jnp.where(any_done, fresh, old)

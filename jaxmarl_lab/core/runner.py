@@ -193,13 +193,22 @@ def group_size(cfg: Resolved, state) -> int:
 
 
 def new_run_dir(cfg: Resolved) -> Path:
-    name = cfg.run.name or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(cfg.run.out_dir) / cfg.experiment / name
-    if run_dir.exists():
-        raise ConfigError(
-            f"run.name = {name!r} is not allowed: {str(run_dir)!r} already exists "
-            "(resume it with train --resume, or choose another name)"
-        )
+    """``out_dir/experiment/name``; a default (timestamp) name gets a suffix if taken."""
+    root = Path(cfg.run.out_dir)
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"run.out_dir = {str(root)!r} is not allowed: it is a file")
+    if cfg.run.name is not None:
+        run_dir = root / cfg.experiment / cfg.run.name
+        if run_dir.exists():
+            raise ConfigError(
+                f"run.name = {cfg.run.name!r} is not allowed: {str(run_dir)!r} already exists "
+                "(resume it with train --resume, or choose another name)")
+        return run_dir
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir, k = root / cfg.experiment / stamp, 1
+    while run_dir.exists():
+        k += 1
+        run_dir = root / cfg.experiment / f"{stamp}-{k}"
     return run_dir
 
 
@@ -207,8 +216,13 @@ def _truncate_metrics(path: Path, chunks: int) -> None:
     """Keep the metrics lines of chunks already in the restored checkpoint."""
     if not path.exists():
         return
-    keep = [line for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line)["chunk"] <= chunks]
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["chunk"] <= chunks:
+                keep.append(line)
+        except (ValueError, KeyError, TypeError):
+            continue  # a line cut short by a crash
     path.write_text("".join(line + "\n" for line in keep))
 
 
@@ -223,6 +237,10 @@ def load_run_config(run_dir: str | Path, overrides=()) -> tuple[Resolved, dict]:
     old = yaml.safe_load(path.read_text())
     parsed = parse_overrides(list(overrides))
     for keys, _ in parsed:
+        if keys[:2] in (["run", "num_runs"], ["run", "seed"]):
+            raise ConfigError(
+                f"override {'.'.join(keys)!r} is not allowed when resuming: it sets the runs "
+                "the checkpoint holds")
         if keys[0] != "run":
             raise ConfigError(
                 f"override {'.'.join(keys)!r} is not allowed when resuming: only run.* keys "
@@ -250,7 +268,12 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     if run_dir is not None:
         run_dir = Path(run_dir)
         if not resume:
-            run_dir.mkdir(parents=True, exist_ok=False)
+            try:
+                run_dir.mkdir(parents=True, exist_ok=False)
+            except OSError as exc:
+                raise ConfigError(
+                    f"run.out_dir = {cfg.run.out_dir!r} is not allowed: cannot create "
+                    f"{str(run_dir)!r} ({exc.strerror})") from None
         manager = checkpoint.manager(run_dir / "checkpoints", cfg.run.max_to_keep)
         if resume:
             state, meta = checkpoint.restore(manager, state)
@@ -287,8 +310,10 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                     metrics_file.write(json.dumps(line) + "\n")
                     metrics_file.flush()
                 if writer is not None:
+                    live = np.array([r is not None for r in run_ids])
                     for name, value in metrics.items():
-                        writer.add_scalar(name, float(np.mean(value)), chunks_done)
+                        writer.add_scalar(name, float(np.mean(np.asarray(value)[live])),
+                                          chunks_done)
                 finished = done >= total
                 if manager is not None and (chunks_done % cfg.run.checkpoint_every == 0
                                             or finished):
@@ -316,17 +341,17 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
         **learner.summarize(state),
     }
     if run_dir is not None:
-        write_summary(run_dir, summary)
+        write_summary(run_dir, summary, replace=True)  # an old evaluation is stale now
         if hasattr(learner, "report"):
             learner.report(state, run_dir)
     return TrainResult(state=state, run_dir=run_dir, chunks=chunks_done, summary=summary)
 
 
-def write_summary(run_dir: Path, updates: dict) -> dict:
-    """Merge ``updates`` into ``run_dir/summary.json`` (written atomically) and render
-    ``summary.md`` from it."""
+def write_summary(run_dir: Path, updates: dict, replace: bool = False) -> dict:
+    """Merge ``updates`` into ``run_dir/summary.json`` (or replace it), written atomically,
+    and render ``summary.md`` from it."""
     path = Path(run_dir) / "summary.json"
-    summary = json.loads(path.read_text()) if path.exists() else {}
+    summary = json.loads(path.read_text()) if path.exists() and not replace else {}
     summary.update(updates)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=2) + "\n")

@@ -2,7 +2,8 @@
 
 Each episode starts from ``env.reset`` and runs the learner's greedy ``act`` for at most
 ``max_steps`` steps without auto-reset; an agent succeeds when its episode terminates (for
-the grid world: reaches the target) before the limit.
+the grid world: reaches the target) before the limit. ``max_steps`` also sets the env's
+own time limit. The 95% Wilson interval of the success rate counts runs, not episodes.
 """
 
 from __future__ import annotations
@@ -54,7 +55,10 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
     like = init_states(cfg)
     mgr = checkpoint.manager(Path(run_dir) / "checkpoints", cfg.run.max_to_keep)
     state, meta = checkpoint.restore(mgr, like)
-    max_steps = int(params.max_steps) if max_steps is None else max_steps
+    if max_steps is None:
+        max_steps = int(params.max_steps)
+    else:  # the env's own time limit follows the requested one
+        params = params.replace(max_steps=jnp.asarray(max_steps, params.max_steps.dtype))
     keys = run_keys(seed, cfg.run.num_runs)
     fn = jax.jit(jax.vmap(lambda s, k: rollout_greedy(learner, s, env, params, k, episodes,
                                                       max_steps)))
@@ -66,12 +70,15 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
         if not mask.any():
             continue
         s = success[:, :, i][mask]
-        low, high = wilson_interval(int(s.sum()), int(s.size))
+        # The interval counts runs, not episodes: a deterministic policy in a deterministic
+        # env repeats one episode, so episodes of a run are not independent trials.
+        per_run = success[:, :, i].mean(1)[mask.any(1)]
+        low, high = wilson_interval(float(per_run.sum()), int(per_run.size))
         st = steps[:, :, i][mask]
         agents.append({
             "agent": i,
             "success_rate": float(s.mean()),
-            "success_ci95": [low, high],
+            "success_ci95_over_runs": [low, high],
             "mean_steps_to_goal": float(st[s].mean()) if s.any() else None,
             "mean_return": float(ret[:, :, i][mask].mean()),
         })
