@@ -31,7 +31,7 @@ def test_one_step_update_and_trace_by_hand():
     assert int(state.obs[0]) == 1 and int(state.action[0]) == E  # greedy at state 1
     assert state.count[0, 0, E] == 1
     # trace e(0, E) = gamma * lambda = 0.45, stored times the new rate 0.95 / 2
-    assert state.trace[0, 0 * 4 + E] == pytest.approx(0.475 * 0.45)  # flat pair s * A + a
+    assert state.trace[0, 0, E] == pytest.approx(0.475 * 0.45)
     np.testing.assert_array_equal(np.count_nonzero(state.q), 2)
 
     state, _ = learner.update(state)  # 1 --E--> 2: delta = 0 - Q(1, E) = -0.5
@@ -68,10 +68,10 @@ def test_exploratory_action_cuts_the_traces():
 
 def test_replacing_traces_reset_to_one():
     learner, state = setup(traces="replacing", learning_rate="constant", alpha0=0.5)
-    state = state.replace(trace=state.trace.at[0, E].set(0.5 * 3.0), action=jnp.array([E]))
+    state = state.replace(trace=state.trace.at[0, 0, E].set(0.5 * 3.0), action=jnp.array([E]))
     state, _ = learner.update(state)
     # e(0, E) was 3; replacing sets it to 1, then it decays by gamma * lambda
-    assert state.trace[0, E] == pytest.approx(0.5 * 0.45)
+    assert state.trace[0, 0, E] == pytest.approx(0.5 * 0.45)
 
 
 def test_cq_takes_the_max_of_its_collaborators_only():
@@ -143,10 +143,7 @@ def reference_run(state, learner, steps, gamma, lam, alpha0, adaptive, count_mod
     {"learning_rate": "adaptive", "count": "visits", "traces": "accumulating"},
     {"learning_rate": "adaptive", "count": "episodes", "traces": "accumulating"},
     {"learning_rate": "constant", "alpha0": 0.3, "count": "visits", "traces": "replacing"},
-    {"learning_rate": "adaptive", "count": "visits", "traces": "accumulating",
-     "trace_length": 32},
-    {"learning_rate": "adaptive", "count": "episodes", "traces": "replacing",
-     "trace_length": 24},
+    {"learning_rate": "adaptive", "count": "episodes", "traces": "replacing"},
 ])
 def test_matches_a_plain_reference_implementation(options):
     learner, state = setup("cq_lambda", num_agents=3, map="S...\n.#..\n...T", epsilon=0.3,
@@ -157,18 +154,6 @@ def test_matches_a_plain_reference_implementation(options):
         traces=options["traces"])
     assert int(state.episode.min()) >= 2  # the comparison crossed episode ends
     np.testing.assert_allclose(np.asarray(state.q), q_ref, atol=2e-5)
-
-
-def test_trace_list_too_short_for_lambda_is_refused():
-    from jaxmarl_lab.core.config import Resolved
-    from jaxmarl_lab.core.errors import ConfigError
-
-    data = {"experiment": "x", "env": {"id": "gridworld"},
-            "learner": {"id": "q_lambda", "lambda": 0.9, "trace_length": 32}}
-    with pytest.raises(ConfigError, match="learner.trace_length = 32 is not allowed"):
-        Resolved(data)
-    data["learner"]["trace_length"] = 150
-    Resolved(data)
 
 
 def test_inactive_collaborator_is_not_read():

@@ -3,8 +3,8 @@
 Entries so far: grid-world CQ(lambda) training (2 robots, paper 002) at 1, 64 and 1024
 parallel runs as one vmapped call, and 1024 runs the way the runner runs them (cache-sized
 groups, see core/runner.py), as learning updates per second (one update = one robot's env
-step and its Q(lambda) update). Each figure is the median of ``repeats`` timed chunks after a warm-up
-chunk that also measures the compile, with the spread (min-max) beside it.
+step and its Q(lambda) update). Each figure is the median of ``repeats`` timed chunks
+after a warm-up chunk that also measures the compile, with the spread (min-max) beside it.
 """
 
 from __future__ import annotations

@@ -39,8 +39,9 @@ Choices where the papers are silent (docs/gridworld.md has the reasons):
   negative values (the -1 of wall hits spreads along the traces), a fixed high T never
   lets the behaviour settle.
 * Traces are dense ``[S, A]`` arrays, exact, stored as ``alpha(s, a) e(s, a)`` so an update
-  reads two dense tables and touches the counts only at the visited pair; measured as fast
-  here as a truncated trace list for the 121x4 grid world.
+  reads two dense tables and touches the counts only at the visited pair. A list of the last
+  K visited pairs was measured no faster in the runner's cache-sized groups (the gathers,
+  the greedy check and the random draws cost as much), so the exact form stays.
 """
 
 from __future__ import annotations
@@ -59,7 +60,6 @@ from jaxmarl_lab.core.env import AutoReset
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_learner
 from jaxmarl_lab.core.spaces import Discrete
-from jaxmarl_lab.learners.tabular import traces
 from jaxmarl_lab.learners.tabular.exploration import select_action
 from jaxmarl_lab.metrics import convergence
 
@@ -76,8 +76,6 @@ class QLambdaOptions(Options):
     count: Literal["visits", "episodes"] = Field(
         "visits", description="c(s, a) of the adaptive rate: visits, or episodes with a visit")
     traces: Literal["accumulating", "replacing"] = "accumulating"
-    trace_length: int | None = Field(
-        None, ge=1, description="keep the last K visited pairs' traces (null: dense, exact)")
     exploration: Literal["softmax", "epsilon_greedy"] = "softmax"
     temperature: float = Field(0.2, gt=0, description="Boltzmann temperature T0")
     temperature_decay: float = Field(
@@ -131,7 +129,7 @@ class QLambdaState:
     obs: jax.Array  # [N] current state index
     action: jax.Array  # [N] the action chosen for obs (a of the next update)
     q: jax.Array  # [N, S, A]
-    trace: object  # rate-weighted eligibility alpha(s, a) e(s, a): [N, S*A] or a TraceList
+    trace: jax.Array  # [N, S, A] rate-weighted eligibility alpha(s, a) e(s, a)
     count: jax.Array  # [N, S, A] c(s, a) of the adaptive learning rate
     last_episode: jax.Array  # [N, S, A] 1 + last episode that visited (s, a) (0: never)
     episode: jax.Array  # [N] episodes completed
@@ -170,14 +168,6 @@ class QLambda:
 
     def check_options(self, env_options, options) -> None:
         """Cross-checks that need the env (called while the config is validated)."""
-        if options.trace_length is not None:
-            dropped = (options.gamma * options.lam) ** options.trace_length
-            if dropped > traces.MAX_DROPPED_WEIGHT:
-                raise ConfigError(
-                    f"learner.trace_length = {options.trace_length} is not allowed with gamma "
-                    f"= {options.gamma} and lambda = {options.lam}: it drops trace weights "
-                    f"up to (gamma lambda)^K = {dropped:.2g}, more than "
-                    f"{traces.MAX_DROPPED_WEIGHT:g}; use a longer list or null (dense)")
         n = getattr(env_options, "num_agents", 1)
         given = getattr(options, "collaborators", None)
         if given is None:
@@ -237,7 +227,7 @@ class QLambda:
             obs=obs,
             action=action,
             q=zeros,
-            trace=traces.init(n, s_count * a_count, config.trace_length),
+            trace=zeros,
             count=zeros,
             # only the "episodes" count reads it; a 1x1 stub per agent otherwise
             last_episode=jnp.zeros(zeros.shape if config.count == "episodes" else (n, 1, 1),
@@ -286,9 +276,9 @@ class QLambda:
         delta = reward + bootstrap - q[agents, s, a]
         delta = jnp.where(learning, delta, 0.0)
 
-        # Traces are kept rate-weighted, w = alpha(s, a) e(s, a) (see traces.py), so the
-        # counts are touched only at the visited pair.
-        count, last_episode = state.count, state.last_episode
+        # Traces are kept rate-weighted, w = alpha(s, a) e(s, a), so an update reads two dense
+        # tables (Q, w) and the counts are touched only at the visited pair.
+        count, last_episode, w = state.count, state.last_episode, state.trace
         c_before = count[agents, s, a]
         if st.count == "visits":
             c_used = c_before
@@ -300,25 +290,26 @@ class QLambda:
             last_episode = last_episode.at[agents, s, a].set(
                 jnp.where(learning, state.episode + 1, last_episode[agents, s, a]))
         alpha = self._rate(st, hp, c_used)
-        n, s_count, a_count = q.shape
-        pair = s * a_count + a
-        trace = traces.visit(state.trace, pair, jnp.where(learning, alpha, 0.0),
-                             st.traces == "replacing")
-        q_flat = q.reshape(n, -1)
-        q_own = traces.apply(q_flat, trace, delta)  # = q for agents not learning (delta 0)
-        # inactive agents (team mask) have no table worth reading
+        if st.traces == "replacing":
+            w = w.at[agents, s, a].set(jnp.where(learning, alpha, w[agents, s, a]))
+        else:
+            w = w.at[agents, s, a].add(jnp.where(learning, alpha, 0.0))
+        q_own = q + delta[:, None, None] * w  # = q for agents not learning (delta 0)
+        # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators
+        # (inactive agents, off the team mask, have no table worth reading).
         share = hp.share & state.env_state.active[None, :]
-        q_new = traces.pool(q_own, q_flat, trace, share, learning).reshape(q.shape)
+        q_shared = jnp.where(share[:, :, None, None], q_own[None], -jnp.inf).max(axis=1)
+        q_new = jnp.where(learning[:, None, None], q_shared, q)
 
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
         rows = jnp.where(done[:, None], q_new[agents, obs], next_rows)  # obs = s' if not done
         action = self._select(st, k_act, rows, hp, state.episode + (done & learning))
         greedy_next = next_rows[agents, action] >= best_next
         keep = learning & ~done & greedy_next
-        trace = traces.decay(trace, keep, hp.gamma * hp.lam)
+        w = jnp.where(keep[:, None, None], hp.gamma * hp.lam * w, 0.0)
         if st.count == "visits":  # the visited pair's rate drops for the steps to come
             ratio = self._rate(st, hp, c_before + 1) / alpha
-            trace = traces.rescale(trace, pair, jnp.where(learning, ratio, 1.0))
+            w = w.at[agents, s, a].multiply(jnp.where(learning, ratio, 1.0))
 
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
@@ -337,7 +328,7 @@ class QLambda:
             obs=obs,
             action=action,
             q=q_new,
-            trace=trace,
+            trace=w,
             count=count,
             last_episode=last_episode,
             episode=state.episode + ended,
@@ -399,8 +390,7 @@ class QLambda:
 
     def working_set_bytes(self, state: QLambdaState) -> int:
         """Bytes every step reads and writes: the tables (the episode records are cold)."""
-        tables = (state.q, state.count, state.last_episode, *jax.tree.leaves(state.trace))
-        return sum(x.nbytes for x in tables)
+        return sum(x.nbytes for x in (state.q, state.trace, state.count, state.last_episode))
 
     def act(self, state: QLambdaState, obs, key=None):
         return jnp.argmax(state.q[jnp.arange(obs.shape[0]), obs], axis=-1).astype(jnp.int32)
