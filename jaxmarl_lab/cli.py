@@ -37,7 +37,8 @@ def _positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="jaxmarl-lab", description=__doc__.split("\n")[0])
+    parser = _Parser(prog="jaxmarl-lab", description="Multi-robot learning in JAX: train, "
+                     "evaluate, reproduce papers, benchmark.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list envs, learners, reproductions and configs")
 
