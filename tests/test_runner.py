@@ -93,3 +93,28 @@ def test_tensorboard_events_are_written(tmp_path):
     train(cfg, tmp_path / "tb", quiet=True)
     events = list((tmp_path / "tb" / "tensorboard").glob("events.out.tfevents.*"))
     assert events and events[0].stat().st_size > 0
+
+
+def test_traced_hyperparameters_vary_per_run_inside_one_program(tiny_cfg):
+    """A sweep is a vmap: runs with different gamma in one batch equal each run alone."""
+    import jax.numpy as jnp
+
+    from jaxmarl_lab.core.runner import run_keys
+
+    env, params = tiny_cfg.build_env()
+    learner = tiny_cfg.learner_spec.learner
+    base = learner.hyper(tiny_cfg.learner_options, env.num_agents)
+    gammas = jnp.array([0.9, 0.99])
+    hypers = jax.vmap(lambda g: base.replace(gamma=g))(gammas)
+    keys = run_keys(0, 2)
+    init = jax.vmap(lambda k, h: learner.init(k, env, params, tiny_cfg.learner_options, h))
+    chunk = jax.jit(jax.vmap(learner.train_chunk))
+    batch = init(keys, hypers)
+    for _ in range(3):
+        batch, _ = chunk(batch)
+    for i in range(2):
+        alone = init(keys[i:i + 1], jax.tree.map(lambda x: x[i:i + 1], hypers))
+        for _ in range(3):
+            alone, _ = chunk(alone)
+        np.testing.assert_array_equal(np.asarray(batch.q[i]), np.asarray(alone.q[0]))
+    assert not np.array_equal(np.asarray(batch.q[0]), np.asarray(batch.q[1]))
