@@ -92,7 +92,7 @@ def _cmd_train(args) -> int:
 
     if args.resume:
         overrides = ([args.config] if args.config else []) + args.overrides
-        cfg, _ = load_run_config(args.resume, overrides)
+        cfg = load_run_config(args.resume, overrides)
         result = train(cfg, Path(args.resume), resume=True, quiet=args.quiet)
     else:
         if not args.config:

@@ -47,7 +47,7 @@ def test_resume_equals_uninterrupted(tiny_cfg, tmp_path):
 
     with open(tmp_path / "cut" / "metrics.jsonl", "a") as f:
         f.write('{"chunk": 4, "runs": [{"ru')  # a line cut short by a crash
-    cfg, _ = load_run_config(tmp_path / "cut", ["run.max_chunks=null"])
+    cfg = load_run_config(tmp_path / "cut", ["run.max_chunks=null"])
     resumed = train(cfg, tmp_path / "cut", resume=True, quiet=True)
     assert resumed.summary["finished"] and resumed.chunks == full.chunks
     leaves_equal(full.state, resumed.state)

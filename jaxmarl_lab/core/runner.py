@@ -24,8 +24,9 @@ import numpy as np
 import yaml
 
 from jaxmarl_lab.core import checkpoint
+from jaxmarl_lab.core.config import (Resolved, apply_overrides, parse_overrides, read_yaml,
+                                     shape_keys_differ)
 from jaxmarl_lab.core.devices import place_runs
-from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides, shape_keys_differ
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
 from jaxmarl_lab.core.progress import Progress
 
@@ -226,7 +227,7 @@ def _truncate_metrics(path: Path, chunks: int) -> None:
     path.write_text("".join(line + "\n" for line in keep))
 
 
-def load_run_config(run_dir: str | Path, overrides=()) -> tuple[Resolved, dict]:
+def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
     """The resolved config of an existing run, with ``run.*`` overrides only."""
     run_dir = Path(run_dir)
     path = run_dir / "config.yaml"
@@ -234,7 +235,7 @@ def load_run_config(run_dir: str | Path, overrides=()) -> tuple[Resolved, dict]:
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run: it needs config.yaml and checkpoints/"
         )
-    old = yaml.safe_load(path.read_text())
+    old = read_yaml(path)
     parsed = parse_overrides(list(overrides))
     for keys, _ in parsed:
         if keys[:2] in (["run", "num_runs"], ["run", "seed"]):
@@ -250,7 +251,7 @@ def load_run_config(run_dir: str | Path, overrides=()) -> tuple[Resolved, dict]:
     diffs = shape_keys_differ(old, cfg.data)
     if diffs:
         raise ConfigError(f"resumed config differs from the checkpointed one in {diffs}")
-    return cfg, old
+    return cfg
 
 
 def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,

@@ -49,7 +49,7 @@ def rollout_greedy(learner, state, env, params, key, episodes: int, max_steps: i
 def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = None,
              seed: int = 12345) -> dict:
     """Evaluate the latest checkpoint of ``run_dir``; results go to its summary.json."""
-    cfg, _ = load_run_config(run_dir)
+    cfg = load_run_config(run_dir)
     env, params = cfg.build_env()
     learner = cfg.learner_spec.learner
     like = init_states(cfg)
