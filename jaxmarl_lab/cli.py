@@ -3,7 +3,7 @@
     jaxmarl-lab list
     jaxmarl-lab train CONFIG [key=value ...]
     jaxmarl-lab train --resume RUN_DIR [run.key=value ...]
-    jaxmarl-lab evaluate RUN_DIR [--episodes N]
+    jaxmarl-lab evaluate RUN_DIR [--episodes N] [env overrides, e.g. num_agents=8]
     jaxmarl-lab reproduce NAME [--runs N] [--out DIR]
     jaxmarl-lab bench [--quick] [--json FILE]
     jaxmarl-lab render ENV --out DIR [--seed S] [--steps N] [--episodes E] [key=value ...]
@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir")
     ev.add_argument("--episodes", type=_positive_int, default=100)
     ev.add_argument("--max-steps", type=_positive_int, default=None)
+    ev.add_argument("overrides", nargs="*",
+                    help="env options to test under, e.g. num_agents=8 failure_fraction=0.5")
+    ev.add_argument("--seed", type=int, default=12345, help="seed of the test scenarios")
 
     rep = sub.add_parser("reproduce", help="reproduce a paper's tables and figures")
     rep.add_argument("name")
@@ -124,7 +127,8 @@ def _cmd_train(args) -> int:
 def _cmd_evaluate(args) -> int:
     from jaxmarl_lab.experiments.evaluate import evaluate
 
-    result = evaluate(args.run_dir, episodes=args.episodes, max_steps=args.max_steps)
+    result = evaluate(args.run_dir, episodes=args.episodes, max_steps=args.max_steps,
+                      seed=args.seed, overrides=args.overrides)
     print(json.dumps(result, indent=2))
     return 0
 

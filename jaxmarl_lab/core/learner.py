@@ -9,6 +9,7 @@ hyperparameters) and ``train_chunk`` over that axis.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Protocol
 
 import jax
@@ -42,3 +43,17 @@ def chunk_over_runs(learner):
     batch-last flocking world), else ``vmap(train_chunk)``. Either way run ``i`` computes
     what it computes alone."""
     return getattr(learner, "train_chunk_runs", None) or jax.vmap(learner.train_chunk)
+
+
+@functools.cache
+def compiled_chunk(learner):
+    """``jit(chunk_over_runs(learner))``, one per learner per process, so every ``train`` of
+    that learner (a reproduction's many points, a resume, the tests) shares its compilations
+    (jit caches per function object and per input structure)."""
+    return jax.jit(chunk_over_runs(learner))
+
+
+@functools.cache
+def compiled_progress(learner):
+    """``jit(vmap(learner.progress))``, shared like :func:`compiled_chunk`."""
+    return jax.jit(jax.vmap(learner.progress))

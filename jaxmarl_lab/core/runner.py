@@ -10,6 +10,7 @@ uninterrupted run computes."""
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import os
 import shutil
@@ -28,7 +29,7 @@ from jaxmarl_lab.core.config import (Resolved, apply_overrides, parse_overrides,
                                      shape_keys_differ)
 from jaxmarl_lab.core.devices import place_runs
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
-from jaxmarl_lab.core.learner import chunk_over_runs
+from jaxmarl_lab.core.learner import compiled_chunk, compiled_progress
 from jaxmarl_lab.core.progress import Progress
 
 
@@ -63,11 +64,21 @@ def init_states(cfg: Resolved, run_indices=None, hyper=None, env_params=None):
         keys = keys[idx]
         per_run = jax.tree.map(lambda x: x[idx], per_run)
 
-    def one(key, own):
-        return learner.init(key, env, own.get("params", params), cfg.learner_options,
-                            own.get("hyper"))
+    init = _compiled_init(learner, env, type(cfg.learner_options),
+                          cfg.learner_options.model_dump_json())
+    return init(keys, params, per_run)
 
-    return jax.jit(jax.vmap(one))(keys, per_run)
+
+@functools.cache
+def _compiled_init(learner, env, options_model, options_json: str):
+    """The jitted, vmapped ``learner.init`` for one env and one set of learner options, kept
+    per process so every ``train`` of the same experiment shares one compilation."""
+    options = options_model.model_validate_json(options_json)
+
+    def one(key, params, own):
+        return learner.init(key, env, own.get("params", params), options, own.get("hyper"))
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None, 0)))
 
 
 def _nonfinite(tree) -> dict[int, str]:
@@ -120,8 +131,10 @@ class RunBatch:
     interact, so every run's numbers are the same whatever group it lands in.
     """
 
-    def __init__(self, state, progress_fn, group_size: int):
+    def __init__(self, state, progress_fn, group_size: int, checked=None):
         self.full = state
+        #: the part of a state the NaN/inf check reads (a learner's ``finite_check_part``)
+        self.checked = checked or (lambda s: s)
         self.num_runs = int(jax.tree.leaves(state)[0].shape[0])
         self.progress_fn = progress_fn
         self.group_size = min(group_size, self.num_runs)
@@ -179,7 +192,7 @@ class RunBatch:
         outputs = [chunk_fn(work) for _, _, work in self.groups]
         for k, ((runs, real, _), (work, metrics)) in enumerate(zip(self.groups, outputs)):
             metrics = jax.device_get(metrics)
-            found = _nonfinite(work) | _nonfinite(metrics)  # a metric's name first
+            found = _nonfinite(self.checked(work)) | _nonfinite(metrics)  # metric names first
             bad += [(name, int(runs[row])) for row, name in sorted(found.items())
                     if was_live[k][row]]
             self.done[runs] = np.asarray(self.progress_fn(work)[0])
@@ -301,8 +314,8 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     :func:`init_states`)."""
     learner = cfg.learner_spec.learner
     state = init_states(cfg, hyper=hyper, env_params=env_params)
-    chunk_fn = jax.jit(chunk_over_runs(learner))
-    progress_fn = jax.jit(jax.vmap(learner.progress))
+    chunk_fn = compiled_chunk(learner)
+    progress_fn = compiled_progress(learner)
     chunks_done = 0
     manager = writer = None
     metrics_file = None
@@ -327,7 +340,8 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
 
             writer = SummaryWriter(str(run_dir / "tensorboard"))
 
-    batch = RunBatch(state, progress_fn, group_size(cfg, state))
+    batch = RunBatch(state, progress_fn, group_size(cfg, state),
+                     getattr(learner, "finite_check_part", None))
     done, total = batch.settled, int(batch.planned.sum())
     dropped = []
     start_time = time.perf_counter()
@@ -406,11 +420,17 @@ def _without(state, runs: list[int]):
     return jax.tree.map(lambda x: x[keep], state)
 
 
+def read_summary(run_dir: Path) -> dict:
+    """``run_dir/summary.json``, or ``{}`` when there is none yet."""
+    path = Path(run_dir) / "summary.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def write_summary(run_dir: Path, updates: dict, replace: bool = False) -> dict:
     """Merge ``updates`` into ``run_dir/summary.json`` (or replace it), written atomically,
     and render ``summary.md`` from it."""
     path = Path(run_dir) / "summary.json"
-    summary = json.loads(path.read_text()) if path.exists() and not replace else {}
+    summary = {} if replace else read_summary(run_dir)
     summary.update(updates)
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=2) + "\n")

@@ -63,7 +63,8 @@ def pure_nash_equilibria(payoff: np.ndarray) -> list[tuple[int, int]]:
         payoff = np.stack([payoff, payoff])
     a_count, b_count = payoff.shape[1:]
     return [(a, b) for a, b in itertools.product(range(a_count), range(b_count))
-            if payoff[0, a, b] >= payoff[0, :, b].max() and payoff[1, a, b] >= payoff[1, a, :].max()]
+            if payoff[0, a, b] >= payoff[0, :, b].max()
+            and payoff[1, a, b] >= payoff[1, a, :].max()]
 
 
 def optimal_joint_actions(payoff: np.ndarray) -> list[tuple[int, int]]:

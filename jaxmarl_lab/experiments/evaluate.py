@@ -3,7 +3,19 @@
 Each episode starts from ``env.reset`` and runs the learner's greedy ``act`` for at most
 ``max_steps`` steps without auto-reset; an agent succeeds when its episode terminates (for
 the grid world: reaches the target) before the limit. ``max_steps`` also sets the env's
-own time limit. The 95% Wilson interval of the success rate counts runs, not episodes.
+own time limit.
+
+Env overrides (``num_agents=8``, ``failure_fraction=0.5``, ``num_cylinders=2``) evaluate a
+model in another env than it was trained in. Changing the team needs a learner whose
+``act`` is one shared per-robot policy (``shared_policy``: the deep CTDE learners); a tabular
+learner's tables belong to its agents, so for it only overrides that keep the team and the
+spaces are allowed.
+
+Two summaries: per agent, with the 95% Wilson interval over runs (a deterministic policy in
+a deterministic env repeats one episode, so a run's episodes are not independent trials);
+and, for team envs, per team: success when any robot's episode terminates at the goal, the
+interval over all episodes of all runs (the scenarios are random per episode, so given the
+trained models they are independent trials; the spread between runs is ``per_run``).
 """
 
 from __future__ import annotations
@@ -15,22 +27,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmarl_lab.core import checkpoint
+from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides
 from jaxmarl_lab.core.errors import ConfigError
-from jaxmarl_lab.core.runner import init_states, load_run_config, run_keys, write_summary
+from jaxmarl_lab.core.runner import (init_states, load_run_config, read_summary, run_keys,
+                                     write_summary)
 from jaxmarl_lab.metrics.stats import wilson_interval
 
 
 def rollout_greedy(learner, state, env, params, key, episodes: int, max_steps: int):
-    """Per run and agent over ``episodes`` episodes: success, steps and return arrays."""
+    """Per episode and agent: success, steps, return, and whether the agent took part
+    (was active at some step), each ``[episodes, num_agents]``."""
 
     def episode(key):
         k_reset, k_run = jax.random.split(key)
         obs, env_state = env.reset(k_reset, params)
         n = env.num_agents
-        init = (obs, env_state, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.zeros(n))
+        init = (obs, env_state, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.zeros(n),
+                env_state.active)
 
         def step(carry, k):
-            obs, env_state, finished, steps, ret = carry
+            obs, env_state, finished, steps, ret, took_part = carry
             k_act, k_env = jax.random.split(k)
             action = learner.act(state, obs, k_act)
             obs, env_state, reward, done, info = env.step(k_env, env_state, action, params)
@@ -38,21 +54,61 @@ def rollout_greedy(learner, state, env, params, key, episodes: int, max_steps: i
             ret = ret + jnp.where(live, reward, 0.0)
             steps = steps + live
             success = info["terminated"] & live
-            return (obs, env_state, finished | done, steps, ret), success
+            took_part = took_part | env_state.active
+            return (obs, env_state, finished | done, steps, ret, took_part), success
 
-        (_, env_state, _, steps, ret), success = jax.lax.scan(
+        (_, _, _, steps, ret, took_part), success = jax.lax.scan(
             step, init, jax.random.split(k_run, max_steps))
-        return success.any(0), steps, ret, env_state.active
+        return success.any(0), steps, ret, took_part
 
     return jax.vmap(episode)(jax.random.split(key, episodes))
 
 
+def eval_config(cfg: Resolved, overrides) -> Resolved:
+    """``cfg`` with env overrides (``key=value`` or ``env.key=value``) applied."""
+    items = [o if o.startswith("env.") else f"env.{o}" for o in overrides]
+    for keys, _ in parse_overrides(items):
+        if keys[1:2] == ["id"]:
+            raise ConfigError("override 'env.id' is not allowed in evaluate: a model is "
+                              "evaluated on the env it was trained on, with other options")
+    return Resolved(apply_overrides(cfg.data, parse_overrides(items)))
+
+
+def _same_team(a, b) -> bool:
+    return (a.num_agents == b.num_agents and a.observation_space == b.observation_space
+            and a.action_space == b.action_space)
+
+
+def team_summary(success, steps, ret, took_part) -> dict:
+    """Team results from ``[runs, episodes, agents]`` arrays (see the module docstring)."""
+    team = success.any(-1)
+    length = np.where(took_part, steps, 0).max(-1)
+    mean_ret = (ret * took_part).sum(-1) / np.maximum(took_part.sum(-1), 1)
+    low, high = wilson_interval(float(team.sum()), int(team.size))
+    return {
+        "success_rate": float(team.mean()),
+        "success_ci95": [low, high],
+        "per_run_success_rate": np.round(team.mean(1), 4).tolist(),
+        "mean_steps_to_goal": float(length[team].mean()) if team.any() else None,
+        "mean_return": float(mean_ret.mean()),
+    }
+
+
 def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = None,
-             seed: int = 12345) -> dict:
-    """Evaluate the latest checkpoint of ``run_dir``; results go to its summary.json."""
+             seed: int = 12345, overrides=()) -> dict:
+    """Evaluate the latest checkpoint of ``run_dir`` (for deep learners its best model),
+    optionally in an env changed by ``overrides``; results go to its summary.json, under
+    ``evaluation`` and, keyed by the overrides, ``evaluations``."""
     cfg = load_run_config(run_dir)
-    env, params = cfg.build_env()
     learner = cfg.learner_spec.learner
+    test_cfg = eval_config(cfg, overrides) if overrides else cfg
+    env, params = test_cfg.build_env()
+    if overrides and not getattr(learner, "shared_policy", False) and \
+            not _same_team(env, cfg.build_env()[0]):
+        raise ConfigError(
+            f"env overrides {list(overrides)} are not allowed for a {cfg.learner_spec.id!r} "
+            "run: they change the team or its spaces, and this learner's policy belongs to "
+            "its agents (the deep CTDE learners share one network and can be evaluated so)")
     if not hasattr(params, "max_steps"):
         raise ConfigError(
             f"evaluate is not available for {cfg.data['env']['id']!r} runs: its episodes never "
@@ -88,8 +144,14 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
             "mean_steps_to_goal": float(st[s].mean()) if s.any() else None,
             "mean_return": float(ret[:, :, i][mask].mean()),
         })
-    result = {"evaluation": {"checkpoint_chunk": meta["chunk"], "episodes_per_run": episodes,
-                             "max_steps": max_steps, "num_runs": cfg.run.num_runs,
-                             "agents": agents}}
-    write_summary(Path(run_dir), result)
-    return result["evaluation"]
+    evaluation = {"checkpoint_chunk": meta["chunk"], "episodes_per_run": episodes,
+                  "max_steps": max_steps, "num_runs": cfg.run.num_runs,
+                  "env_overrides": list(overrides), "agents": agents}
+    if env.reset_mode == "team":
+        evaluation["team"] = team_summary(success, steps, ret, active)
+    label = ",".join(overrides) or "default"
+    old = read_summary(Path(run_dir)).get("evaluations", {})
+    write_summary(Path(run_dir), {"evaluation": evaluation,
+                                  "evaluations": {**old, label: evaluation}})
+    return evaluation
+

@@ -331,7 +331,10 @@ class CoordinationLearner:
                                                           state.env_params)
                 live = ~done
                 outcome = jnp.where(live & d[0], info["outcome"], outcome)
-                keep = lambda new, old: jnp.where(live, new, old)
+
+                def keep(new, old):
+                    return jnp.where(live, new, old)
+
                 return (keep(obs2, obs), jax.tree.map(keep, env_state2, env_state),
                         done | d[0], outcome, length + live, ret + jnp.where(live, r[0], 0.0)
                         ), None
@@ -362,8 +365,8 @@ class CoordinationLearner:
         learning_curves([{"title": f"{self.rule.name}, {curve.shape[0]} runs",
                           "curves": [("optimal outcome", share)]}],
                         run_dir / "figures" / "learning_curve.png",
-                        f"share of episodes optimal (bins of {state.static.n_episodes // CURVE_BINS}"
-                        " episodes)")
+                        "share of episodes optimal (bins of "
+                        f"{state.static.n_episodes // CURVE_BINS} episodes)")
 
 
 def summarize_outcomes(outcome, length) -> dict:

@@ -1,0 +1,220 @@
+"""Deep CTDE learners: their maths on hand-made batches, the buffer, the shared loop, resume."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmarl_lab.core.config import Resolved
+from jaxmarl_lab.core.errors import ConfigError
+from jaxmarl_lab.core.runner import init_states, load_run_config, train
+from jaxmarl_lab.learners.deep import actor_critic, ctde, dqn, replay
+from test_runner import leaves_equal
+
+#: transport in a short arena at a 0.5 s control period: a run learns it in seconds
+SMALL_TRANSPORT = {"id": "transport", "num_agents": 2, "max_agents": 2, "dt": 0.5,
+                   "delta": 1.0, "max_steps": 300, "arena_length": 6.0, "arena_width": 4.0,
+                   "start_x": [1.0, 1.5], "goal_x": [4.0, 4.5], "obstacle_x": [2.0, 3.5],
+                   "gate_x": [2.0, 3.5]}
+
+
+def small_config(algo: str, tmp_path=None, learner=None, run=None, env=None) -> Resolved:
+    action = "discrete" if algo in ("dqn", "ddqn") else "continuous"
+    return Resolved({
+        "experiment": f"small_{algo}",
+        "env": {**SMALL_TRANSPORT, "action_type": action, **(env or {})},
+        "learner": {"id": algo, "steps_per_chunk": 50, "buffer_size": 5000, "batch_size": 32,
+                    "learning_starts": 64, "n_episodes": 4, "num_envs": 2,
+                    "hidden": [16, 16], **(learner or {})},
+        "run": {"num_runs": 2, "progress": False, "checkpoint_every": 1,
+                "out_dir": str(tmp_path / "runs") if tmp_path else "runs", **(run or {})},
+    })
+
+
+def hyper(**values):
+    base = {k: 0.0 for k in ctde.Hyper.__dataclass_fields__}
+    base.update(learning_rate=1e-3, gamma=0.5, reward_scale=1.0)
+    base.update(values)
+    return ctde.Hyper(**{k: jnp.float32(v) for k, v in base.items()})
+
+
+# -- targets and losses ---------------------------------------------------------------------
+
+def test_ddqn_target_uses_the_online_argmax_and_the_target_value():
+    q_target = jnp.array([[1.0, 5.0, 3.0], [2.0, 0.0, 4.0]])
+    q_online = jnp.array([[10.0, 0.0, 2.0], [0.0, 9.0, 1.0]])
+    reward, gamma = jnp.array([1.0, -1.0]), 0.5
+    terminal = jnp.array([False, False])
+    np.testing.assert_allclose(
+        dqn.td_targets(q_target, q_online, reward, terminal, gamma, double=True),
+        [1 + 0.5 * 1.0, -1 + 0.5 * 0.0])  # online picks a0 and a1; the target values them
+    np.testing.assert_allclose(
+        dqn.td_targets(q_target, q_online, reward, terminal, gamma, double=False),
+        [1 + 0.5 * 5.0, -1 + 0.5 * 4.0])  # DQN: the target's own max
+    np.testing.assert_allclose(
+        dqn.td_targets(q_target, q_online, reward, jnp.array([True, False]), gamma, True),
+        [1.0, -1.0])  # a terminal transition does not bootstrap
+
+
+def test_td_losses():
+    q, y = jnp.array([0.0, 0.0]), jnp.array([0.5, 3.0])
+    np.testing.assert_allclose(dqn.td_loss(q, y, "mse"), (0.125 + 4.5) / 2)
+    np.testing.assert_allclose(dqn.td_loss(q, y, "huber"), (0.125 + 2.5) / 2)
+
+
+def test_td3_target_takes_the_min_of_two_critics():
+    q1, q2 = jnp.array([1.0, 5.0]), jnp.array([2.0, 3.0])
+    y = actor_critic.critic_targets((q1, q2), jnp.array([0.0, 1.0]), jnp.array([False, True]),
+                                    0.9)
+    np.testing.assert_allclose(y, [0.9 * 1.0, 1.0])
+    np.testing.assert_allclose(
+        actor_critic.critic_targets((q1,), jnp.zeros(2), jnp.zeros(2, bool), 0.9), 0.9 * q1)
+
+
+def test_td3_target_noise_is_clipped_and_the_action_stays_in_bounds():
+    a = jnp.array([[0.0, 0.09], [-0.05, 0.0]])
+    big = hyper(target_noise=100.0, noise_clip=0.5)
+    out = actor_critic.smoothed_target_action(a, jax.random.PRNGKey(0), big, bound=0.1)
+    assert np.all(np.abs(np.asarray(out - a)) <= 0.05 + 1e-7)  # clip 0.5 x bound
+    assert np.all(np.abs(np.asarray(out)) <= 0.1)
+    assert np.all(np.abs(np.asarray(out - a)) > 0.0099)  # huge noise hits the clip
+    none = actor_critic.smoothed_target_action(a, jax.random.PRNGKey(0), hyper(), 0.1)
+    np.testing.assert_array_equal(none, a)  # DDPG: no smoothing
+
+
+def _actor_critic_parts(algo, **learner):
+    cfg = small_config(algo, learner=learner, run={"num_runs": 1})
+    env, _ = cfg.build_env()
+    lrn = cfg.learner_spec.learner
+    state = jax.tree.map(lambda x: x[0], init_states(cfg))
+    k = jax.random.PRNGKey(1)
+    batch = {"obs": jax.random.normal(k, (8, env.obs_size)),
+             "action": jnp.clip(jax.random.normal(k, (8, 2)), -1, 1),
+             "reward": jnp.linspace(-1, 1, 8), "next_obs": jax.random.normal(k, (8, env.obs_size)),
+             "terminal": jnp.zeros(8, bool)}
+    return lrn, state, batch
+
+
+def test_td3_delays_the_actor_and_ddpg_does_not():
+    for algo, moves_on_odd in (("td3", False), ("ddpg", True)):
+        lrn, s, batch = _actor_critic_parts(algo, target_update="soft")
+
+        @jax.jit
+        def learn(updates, s=s, lrn=lrn, batch=batch):
+            return lrn.learn(s.env, s.static, s.hyper, s.params, s.target_params, s.opt_state,
+                             batch, jax.random.PRNGKey(2), updates)
+
+        for updates, actor_moves in ((1, moves_on_odd), (2, True)):
+            params, target, _, _ = learn(jnp.int32(updates))
+            changed = lambda a, b: not all(  # noqa: E731
+                np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+            assert changed(params["critic"], s.params["critic"])
+            assert changed(params["actor"], s.params["actor"]) == actor_moves, (algo, updates)
+            assert changed(target, s.target_params) == actor_moves, (algo, updates)
+
+
+def test_hard_and_soft_target_updates():
+    cfg = small_config("dqn", learner={"target_every": 3})
+    static = cfg.learner_spec.learner.make_static(cfg.learner_options)
+    t, p = {"w": jnp.zeros(2)}, {"w": jnp.ones(2)}
+    copied = [float(ctde.update_target(static, hyper(), t, p, jnp.int32(u))["w"][0])
+              for u in range(1, 8)]
+    assert copied == [0, 0, 1, 0, 0, 1, 0]  # every 3rd learning step
+    soft = dataclasses.replace(static, target_update="soft")
+    out = ctde.update_target(soft, hyper(tau=0.1), t, p, jnp.int32(1))
+    np.testing.assert_allclose(out["w"], 0.1)
+
+
+def test_epsilon_decreases_linearly_to_its_floor():
+    h = hyper(epsilon_start=1.0, epsilon_decay=1e-6, epsilon_min=0.01)
+    np.testing.assert_allclose([dqn.epsilon(h, s) for s in (0, 500_000, 990_000, 5_000_000)],
+                               [1.0, 0.5, 0.01, 0.01], atol=1e-6)
+
+
+# -- replay -----------------------------------------------------------------------------------
+
+def test_replay_stores_only_valid_items_in_order_and_wraps():
+    buf = replay.init(5, {"x": jnp.int32(0)})
+    buf = replay.add(buf, {"x": jnp.arange(4)}, jnp.array([True, False, True, True]))
+    assert int(buf.size) == 3 and int(buf.position) == 3
+    np.testing.assert_array_equal(buf.data["x"][:3], [0, 2, 3])
+    buf = replay.add(buf, {"x": jnp.arange(10, 14)}, jnp.ones(4, bool))
+    assert int(buf.size) == 5 and int(buf.position) == 2  # 7 stored, the 2 oldest overwritten
+    np.testing.assert_array_equal(buf.data["x"], [12, 13, 3, 10, 11])
+
+
+def test_replay_samples_have_batch_shapes_and_come_from_the_stored_items():
+    example = {"obs": jnp.zeros(3), "action": jnp.int32(0), "terminal": jnp.bool_(False)}
+    buf = replay.init(100, example)
+    items = {"obs": jnp.arange(30.0).reshape(10, 3), "action": jnp.arange(10),
+             "terminal": jnp.arange(10) % 2 == 0}
+    buf = replay.add(buf, items, jnp.ones(10, bool))
+    batch = replay.sample(buf, jax.random.PRNGKey(0), 64)
+    assert batch["obs"].shape == (64, 3) and batch["action"].shape == (64,)
+    assert batch["terminal"].dtype == jnp.bool_
+    assert set(np.asarray(batch["action"]).tolist()) <= set(range(10))  # never an empty slot
+    np.testing.assert_array_equal(batch["obs"][:, 0], 3.0 * batch["action"])
+
+
+# -- the shared loop --------------------------------------------------------------------------
+
+def test_every_robot_in_use_stores_its_transitions_and_a_failed_one_ends_its_episode():
+    # 3 robots in 5 slots, 2 envs; robots may fail, all at step 1 (they act in step 0 only)
+    cfg = small_config("dqn", env={"num_agents": 3, "max_agents": 5, "failure_fraction": 1.0,
+                                   "failure_horizon": 1},
+                       learner={"num_envs": 2, "learning_starts": 10_000})
+    env, params = cfg.build_env()
+    lrn = cfg.learner_spec.learner
+    for seed in range(40):  # a seed where some but not all robots of env 0 fail
+        s = lrn.init(jax.random.PRNGKey(seed), env, params, cfg.learner_options)
+        failing = np.asarray(s.env_state.fail_time == 1)[:, :3]
+        if failing[0].any() and not failing[0].all():
+            break
+    step = jax.jit(lrn.env_step)
+    s2, _ = step(s)
+    assert int(s2.buffer.size) == 2 * 3  # 2 envs x 3 robots in use; the 2 spare slots do not
+    np.testing.assert_array_equal(np.asarray(s2.buffer.data["obs"][:6]),
+                                  np.asarray(s.obs[:, :3]).reshape(6, -1))
+    # a robot that detached ends its own episode: terminal; the others bootstrap
+    np.testing.assert_array_equal(np.asarray(s2.buffer.data["terminal"][:6]),
+                                  failing.reshape(-1))
+    working = ~failing.reshape(-1)
+    np.testing.assert_array_equal(np.asarray(s2.buffer.data["next_obs"][:6])[working],
+                                  np.asarray(s2.obs[:, :3]).reshape(6, -1)[working])
+    s3, _ = step(s2)
+    assert int(s3.buffer.size) == 6 + int(working.sum())  # the failed ones store no more
+    assert int(s3.updates) == 0  # below learning_starts
+
+
+def test_deep_learners_refuse_the_wrong_action_space():
+    with pytest.raises(ConfigError, match="needs discrete actions"):
+        init_states(small_config("dqn", env={"action_type": "continuous"}))
+    with pytest.raises(ConfigError, match="needs continuous actions"):
+        init_states(small_config("td3", env={"action_type": "discrete"}))
+    with pytest.raises(ConfigError, match="buffer_size"):
+        small_config("dqn", learner={"buffer_size": 3, "num_envs": 2})
+
+
+def test_a_run_stops_changing_at_n_episodes():
+    cfg = small_config("dqn", learner={"n_episodes": 2, "steps_per_chunk": 400},
+                       env={"max_steps": 40})
+    state = train(cfg, quiet=True).state
+    assert np.all(np.asarray(state.episodes) == 2)  # not more, though the chunk went on
+    assert np.all(np.asarray(state.buffer.size) < 400 * 2 * 2)
+
+
+@pytest.mark.parametrize("algo", ["dqn", "td3"])  # ddqn and ddpg: the same state, flags
+def test_resume_of_a_deep_run_equals_the_uninterrupted_run(algo, tmp_path):
+    env, learner = {"max_steps": 30}, {"n_episodes": 8, "steps_per_chunk": 20}
+    full = train(small_config(algo, tmp_path, env=env, learner=learner), quiet=True)
+    assert full.chunks > 3
+    cut_cfg = small_config(algo, tmp_path, env=env, learner=learner,
+                           run={"max_chunks": 2, "name": "cut"})
+    first = train(cut_cfg, tmp_path / "cut", quiet=True)
+    assert first.chunks == 2 and not first.summary["finished"]
+    cfg = load_run_config(tmp_path / "cut", ["run.max_chunks=null"])
+    resumed = train(cfg, tmp_path / "cut", resume=True, quiet=True)
+    assert resumed.summary["finished"] and resumed.chunks == full.chunks
+    leaves_equal(full.state, resumed.state)
