@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, extra = build_parser().parse_known_args(argv)
         # overrides may come after options ("train C --quiet a.b=1"): argparse leaves them over
-        if args.command in ("train", "render"):
+        if args.command in ("train", "render", "evaluate"):
             args.overrides += [x for x in extra if "=" in x and not x.startswith("-")]
             extra = [x for x in extra if not ("=" in x and not x.startswith("-"))]
         if extra:

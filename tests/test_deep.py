@@ -218,3 +218,33 @@ def test_resume_of_a_deep_run_equals_the_uninterrupted_run(algo, tmp_path):
     resumed = train(cfg, tmp_path / "cut", resume=True, quiet=True)
     assert resumed.summary["finished"] and resumed.chunks == full.chunks
     leaves_equal(full.state, resumed.state)
+
+
+def test_evaluate_a_deep_model_with_another_team_size(tmp_path):
+    from jaxmarl_lab.cli import main
+
+    cfg = small_config("dqn", tmp_path, env={"max_steps": 30},
+                       learner={"n_episodes": 8, "steps_per_chunk": 20}, run={"name": "ev"})
+    train(cfg, tmp_path / "ev", quiet=True)
+    assert main(["evaluate", str(tmp_path / "ev"), "--episodes", "6"]) == 0
+    # the shared network drives 3 robots in 4 slots, though it was trained with 2 in 2
+    assert main(["evaluate", str(tmp_path / "ev"), "--episodes", "6", "max_agents=4",
+                 "num_agents=3", "--max-steps", "20"]) == 0
+    import json
+
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert set(summary["evaluations"]) == {"default", "max_agents=4,num_agents=3"}
+    three = summary["evaluations"]["max_agents=4,num_agents=3"]
+    assert [a["agent"] for a in three["agents"]] == [0, 1, 2] and three["max_steps"] == 20
+    team = three["team"]
+    assert 0 <= team["success_ci95"][0] <= team["success_rate"] <= team["success_ci95"][1]
+    assert len(team["per_run_success_rate"]) == 2
+    assert main(["evaluate", str(tmp_path / "ev"), "id=gridworld"]) == 2
+    assert main(["evaluate", str(tmp_path / "ev"), "num_agentz=3"]) == 2
+
+
+def test_a_tabular_run_refuses_env_overrides_that_change_its_team(tiny_cfg, tmp_path):
+    from jaxmarl_lab.cli import main
+
+    train(tiny_cfg, tmp_path / "grid", quiet=True)
+    assert main(["evaluate", str(tmp_path / "grid"), "num_agents=3"]) == 2

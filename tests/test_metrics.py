@@ -33,3 +33,10 @@ def test_statistics_match_scipy():
     assert improvement(68.4, 56.8) == pytest.approx(16.96, abs=0.01)
     low, high = wilson_interval(50, 100)
     assert low < 0.5 < high and high - low == pytest.approx(0.192, abs=0.002)
+
+
+def test_wilson_interval_holds_its_proportion_at_the_ends():
+    # z = 1.96, n = 6: the upper bound at 0/6 is z^2 / (n + z^2) = 0.3903
+    assert wilson_interval(0, 6) == (0.0, pytest.approx(1.96**2 / (6 + 1.96**2), abs=1e-3))
+    low, high = wilson_interval(6, 6)
+    assert high == 1.0 and low == pytest.approx(6 / (6 + 1.96**2), abs=1e-3)
