@@ -3,6 +3,7 @@
     jaxmarl-lab list
     jaxmarl-lab train CONFIG [key=value ...]
     jaxmarl-lab train --resume RUN_DIR [run.key=value ...]
+    jaxmarl-lab train-brax CONFIG [key=value ...]
     jaxmarl-lab evaluate RUN_DIR [--episodes N]
     jaxmarl-lab reproduce NAME [--runs N] [--out DIR]
     jaxmarl-lab bench [--quick] [--json FILE]
@@ -48,6 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. run.num_runs=4")
     train.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    tb = sub.add_parser("train-brax", help="train with brax's PPO or SAC (configs/brax/)")
+    tb.add_argument("config", help="YAML config file with algorithm: ppo or sac")
+    tb.add_argument("overrides", nargs="*", help="key=value overrides, e.g. train.num_envs=64")
+    tb.add_argument("--quiet", action="store_true", help="no progress bar and no eval lines")
 
     ev = sub.add_parser("evaluate", help="greedy evaluation of a run's latest checkpoint")
     ev.add_argument("run_dir")
@@ -121,6 +127,27 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_train_brax(args) -> int:
+    from jaxmarl_lab.core.runner import new_run_dir, remove_partial
+    from jaxmarl_lab.learners.deep import brax_adapter
+
+    cfg = brax_adapter.load_config(args.config, args.overrides)
+    run_dir = new_run_dir(cfg)
+    try:
+        result = brax_adapter.train(cfg, run_dir, quiet=args.quiet)
+    except KeyboardInterrupt:
+        remove_partial(run_dir)
+        print("interrupted: a brax run cannot be resumed, its directory was removed",
+              file=sys.stderr)
+        return 130
+    except BaseException:
+        remove_partial(run_dir)  # a brax run cannot be resumed: no half-written directory
+        raise
+    print(json.dumps(result.summary))
+    print(f"run directory: {run_dir}")
+    return 0
+
+
 def _cmd_evaluate(args) -> int:
     from jaxmarl_lab.experiments.evaluate import evaluate
 
@@ -159,7 +186,8 @@ def _cmd_render(args) -> int:
     return 0
 
 
-COMMANDS = {"list": _cmd_list, "train": _cmd_train, "evaluate": _cmd_evaluate,
+COMMANDS = {"list": _cmd_list, "train": _cmd_train, "train-brax": _cmd_train_brax,
+            "evaluate": _cmd_evaluate,
             "reproduce": _cmd_reproduce, "bench": _cmd_bench, "render": _cmd_render}
 
 
@@ -170,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, extra = build_parser().parse_known_args(argv)
         # overrides may come after options ("train C --quiet a.b=1"): argparse leaves them over
-        if args.command in ("train", "render"):
+        if args.command in ("train", "train-brax", "render"):
             args.overrides += [x for x in extra if "=" in x and not x.startswith("-")]
             extra = [x for x in extra if not ("=" in x and not x.startswith("-"))]
         if extra:
