@@ -99,6 +99,11 @@ def _cmd_list(args) -> int:
         print("configs:")
         for path in configs:
             print(f"  {path}")
+    brax_configs = sorted(Path("configs", "brax").glob("*.yaml"))
+    if brax_configs:
+        print("brax configs (jaxmarl-lab train-brax):")
+        for path in brax_configs:
+            print(f"  {path}")
     return 0
 
 

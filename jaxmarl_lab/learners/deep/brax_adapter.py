@@ -40,7 +40,6 @@ from brax.training import distribution, networks, types
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.sac import networks as sac_networks
 from flax import linen
-
 from pydantic import Field
 
 from jaxmarl_lab.core.config import (Options, apply_overrides, parse_overrides, read_yaml,
@@ -242,14 +241,11 @@ class _Critics(linen.Module):
             for _ in range(self.n_critics)], -1)
 
 
-def _shared_policy(observation_size, action_size, preprocess, num_agents, hidden, activation,
-                   pool_normalizer):
+def _shared_policy(robots: _Robots, act: int, hidden, activation):
     """One per-robot MLP ``[D - 1] -> [2 a]`` (loc, raw scale), reassembled as
     ``[loc of robot 0..n-1 | raw scale of robot 0..n-1]``: NormalTanhDistribution splits the
     last axis into halves, and the env adapter reads action ``i * a:(i + 1) * a`` as robot
     ``i``'s. Inactive robots get loc 0 and raw scale 0, constants with no gradient."""
-    block, act = _split_sizes(observation_size, action_size, num_agents)
-    robots = _Robots(num_agents, block, preprocess, pool_normalizer)
     module = networks.MLP(layer_sizes=list(hidden) + [2 * act], activation=activation)
 
     def apply(processor_params, policy_params, obs):
@@ -263,6 +259,21 @@ def _shared_policy(observation_size, action_size, preprocess, num_agents, hidden
                                        apply=apply)
 
 
+def _shared_parts(observation_size, action_size, preprocess, num_agents, policy_hidden,
+                  activation, distribution_type, pool_normalizer):
+    """What both factories build: ``(activation fn, robots splitter, a, policy, brax
+    distribution)``."""
+    if distribution_type != "tanh_normal":
+        raise ConfigError(f"distribution_type = {distribution_type!r} is not allowed: the "
+                          "shared per-robot networks build brax's 'tanh_normal' only")
+    activation = _activation(activation)
+    block, act = _split_sizes(observation_size, action_size, num_agents)
+    robots = _Robots(num_agents, block, preprocess, pool_normalizer)
+    policy = _shared_policy(robots, act, policy_hidden, activation)
+    dist = distribution.NormalTanhDistribution(event_size=action_size)
+    return activation, robots, act, policy, dist
+
+
 def _activation(activation):
     if isinstance(activation, str):
         if activation not in networks.ACTIVATION:
@@ -270,12 +281,6 @@ def _activation(activation):
                               + ", ".join(sorted(networks.ACTIVATION)))
         return networks.ACTIVATION[activation]
     return activation
-
-
-def _check_distribution(distribution_type):
-    if distribution_type != "tanh_normal":
-        raise ConfigError(f"distribution_type = {distribution_type!r} is not allowed: the "
-                          "shared per-robot networks build brax's 'tanh_normal' only")
 
 
 def make_ppo_networks(
@@ -299,13 +304,9 @@ def make_ppo_networks(
     would see each robot through a different input transform). Use
     ``functools.partial(make_ppo_networks, num_agents=n, ...)`` or
     :func:`ppo_network_factory`."""
-    _check_distribution(distribution_type)
-    activation = _activation(activation)
-    dist = distribution.NormalTanhDistribution(event_size=action_size)
-    policy = _shared_policy(observation_size, action_size, preprocess_observations_fn,
-                            num_agents, policy_hidden_layer_sizes, activation, pool_normalizer)
-    block, _ = _split_sizes(observation_size, action_size, num_agents)
-    robots = _Robots(num_agents, block, preprocess_observations_fn, pool_normalizer)
+    activation, robots, _, policy, dist = _shared_parts(
+        observation_size, action_size, preprocess_observations_fn, num_agents,
+        policy_hidden_layer_sizes, activation, distribution_type, pool_normalizer)
     value_module = _Critics(value_hidden_layer_sizes, activation, n_critics=1)
 
     def value_apply(processor_params, value_params, obs):
@@ -333,13 +334,9 @@ def make_sac_networks(
     :func:`make_ppo_networks`, and two per-robot Q-networks ``Q_k(o_i, a_i)`` whose team
     value is their mean over the active robots (so the actor's gradient for robot ``i``'s
     action flows through ``Q_k(o_i, a_i)`` only). brax's losses take the min over the two."""
-    _check_distribution(distribution_type)
-    activation = _activation(activation)
-    dist = distribution.NormalTanhDistribution(event_size=action_size)
-    policy = _shared_policy(observation_size, action_size, preprocess_observations_fn,
-                            num_agents, hidden_layer_sizes, activation, pool_normalizer)
-    block, act = _split_sizes(observation_size, action_size, num_agents)
-    robots = _Robots(num_agents, block, preprocess_observations_fn, pool_normalizer)
+    activation, robots, act, policy, dist = _shared_parts(
+        observation_size, action_size, preprocess_observations_fn, num_agents,
+        hidden_layer_sizes, activation, distribution_type, pool_normalizer)
     q_module = _Critics(hidden_layer_sizes, activation, n_critics=2)
 
     def q_apply(processor_params, q_params, obs, actions):
@@ -348,7 +345,7 @@ def make_sac_networks(
         return _masked_mean(q_module.apply(q_params, jnp.concatenate([x, a], -1)), mask)
 
     def q_init(key):
-        return q_module.init(key, jnp.zeros((1, num_agents, block - 1 + act)))
+        return q_module.init(key, jnp.zeros((1, num_agents, robots.block - 1 + act)))
 
     q = networks.FeedForwardNetwork(init=q_init, apply=q_apply)
     return sac_networks.SACNetworks(policy_network=policy, q_network=q,
