@@ -27,14 +27,22 @@ class _Parser(argparse.ArgumentParser):
         raise ConfigError(message)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least 1")
-    return value
+def _int_at_least(low: int):
+    """An argparse type: an integer of at least ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least {low}")
+        return value
+
+    return parse
+
+
+_positive_int = _int_at_least(1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("env", help="env id (e.g. transport)")
     ren.add_argument("overrides", nargs="*", help="env options, e.g. num_agents=8 gate=true")
     ren.add_argument("--out", required=True, help="directory for the figures")
-    ren.add_argument("--seed", type=int, default=0)
+    ren.add_argument("--seed", type=_int_at_least(0), default=0)
     ren.add_argument("--steps", type=_positive_int, default=4500, help="at most this many")
     ren.add_argument("--episodes", type=_positive_int, default=1)
     return parser
@@ -130,10 +138,11 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from jaxmarl_lab.core.config import check_out_dir
     from jaxmarl_lab.experiments.reproductions import get
 
     rep = get(args.name)
-    out = rep.run(runs=args.runs, out_root=Path(args.out), quiet=args.quiet)
+    out = rep.run(runs=args.runs, out_root=check_out_dir("--out", args.out), quiet=args.quiet)
     print(f"outputs: {out}")
     return 0
 
@@ -146,7 +155,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from jaxmarl_lab.core.config import parse_overrides
+    from jaxmarl_lab.core.config import check_out_dir, parse_overrides
     from jaxmarl_lab.experiments.render import render
 
     overrides = {}
@@ -154,7 +163,8 @@ def _cmd_render(args) -> int:
         if len(path) != 1:
             raise ConfigError(f"render takes env options as key=value, got {'.'.join(path)!r}")
         overrides[path[0]] = value
-    for path in render(args.env, overrides, args.out, args.seed, args.steps, args.episodes):
+    out = check_out_dir("--out", args.out)
+    for path in render(args.env, overrides, out, args.seed, args.steps, args.episodes):
         print(path)
     return 0
 
@@ -174,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
             args.overrides += [x for x in extra if "=" in x and not x.startswith("-")]
             extra = [x for x in extra if not ("=" in x and not x.startswith("-"))]
         if extra:
-            raise ConfigError(f"unrecognized arguments: {' '.join(extra)}")
+            raise ConfigError(f"unrecognized arguments: {' '.join(extra)} (the options "
+                              f"are listed by jaxmarl-lab {args.command} --help)")
         return COMMANDS[args.command](args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,4 +1,5 @@
-"""The command line: exit codes, one-line errors, and a smoke run of every subcommand."""
+"""The command line: a smoke run of every subcommand, resume refusals, and no directory left
+by a failed start. Bad input (one sentence, exit 2, nothing written): test_bad_input.py."""
 
 import json
 import subprocess
@@ -12,38 +13,6 @@ from conftest import ROOT
 CONFIG = f"{ROOT}/configs/gridworld_cq_lambda.yaml"
 TINY = ["learner.n_episodes=4", "learner.steps_per_chunk=200", "run.num_runs=2",
         "run.checkpoint_every=1"]
-
-
-@pytest.mark.parametrize("argv, words", [
-    (["train", "CONFIG", "env.id=gridwrld"], "unknown env id 'gridwrld'; did you mean"),
-    (["train", "CONFIG", "learner.id=cq_lamda"], "unknown learner id 'cq_lamda'"),
-    (["train", "CONFIG", "learner.n_episodes=-5"], "learner.n_episodes = -5 is not allowed"),
-    (["train", "CONFIG", "learner.lambda=1.5"], "learner.lambda = 1.5 is not allowed"),
-    (["train", "CONFIG", "learner.gama=0.9"], "unknown key 'learner.gama'; did you mean"),
-    (["train", "CONFIG", "runs.num_runs=2"], "unknown key 'runs'; did you mean 'run'"),
-    (["train", "CONFIG", "env.num_agents=two"], "env.num_agents = 'two' is not allowed"),
-    (["train", "CONFIG", "learner.alpha0=0"], "learner.alpha0 = 0 is not allowed"),
-    (["train", "MALFORMED"], "is not valid YAML"),
-    (["train", "missing.yaml"], "does not exist"),
-    (["train", "--resume", "NOT_A_RUN"], "is not a run"),
-    (["evaluate", "NOT_A_RUN"], "is not a run"),
-    (["reproduce", "cq-lambda-gridwrld"], "did you mean 'cq-lambda-gridworld'"),
-    (["reproduce", "cq-lambda-gridworld", "--runs", "0"], "must be at least 1"),
-    (["frobnicate"], "invalid choice"),
-    (["train", "BINARY"], "is not UTF-8 text"),
-])
-def test_bad_input_one_line_exit_2_nothing_written(argv, words, tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "MALFORMED").write_text("env: {id: gridworld\nlearner: [")
-    (tmp_path / "NOT_A_RUN").mkdir()
-    (tmp_path / "BINARY").write_bytes(b"\xff\xfe\x00bad")
-    argv = [CONFIG if a == "CONFIG" else a for a in argv]
-    assert main(argv + ([f"run.out_dir={tmp_path}/runs"] if argv[0] == "train" and
-                        "--resume" not in argv else [])) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("error: ") and words in err, err
-    assert err.count("\n") == 1 and "Traceback" not in err
-    assert not (tmp_path / "runs").exists()
 
 
 def test_train_resume_evaluate_smoke(tmp_path, capsys):
@@ -84,12 +53,6 @@ def test_list_and_module_entry_point():
     for name in ("gridworld", "q_lambda", "cq_lambda", "cq-lambda-gridworld"):
         assert name in proc.stdout
     assert "configs/gridworld_cq_lambda.yaml" in proc.stdout
-
-
-def test_out_dir_that_is_a_file_is_refused(tmp_path, capsys):
-    (tmp_path / "afile").write_text("x")
-    assert main(["train", CONFIG, f"run.out_dir={tmp_path}/afile"]) == 2
-    assert "run.out_dir" in capsys.readouterr().err
 
 
 def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):

@@ -3,7 +3,6 @@ from pathlib import Path
 import pytest
 
 from jaxmarl_lab.core.config import apply_overrides, load_config, parse_overrides
-from jaxmarl_lab.core.errors import ConfigError
 from conftest import ROOT
 
 
@@ -21,22 +20,6 @@ def test_resolved_config_fills_defaults():
     assert cfg.data["learner"]["lambda"] == 0.5 and cfg.data["learner"]["alpha0"] == 0.95
     assert cfg.data["run"]["num_runs"] == 2 and cfg.data["env"]["num_agents"] == 2
     assert cfg.learner_options.lam == 0.5
-
-
-@pytest.mark.parametrize("override, words", [
-    ("learner.lambda=1.5", "learner.lambda = 1.5 is not allowed"),
-    ("learner.gama=0.9", "unknown key 'learner.gama'; did you mean 'gamma'"),
-    ("learner.collaborators=[[0], []]", "learner.collaborators[0]"),
-    ("learner.collaborators=[[1]]", "one list per agent"),
-    ("run.num_runs=0", "run.num_runs = 0 is not allowed"),
-    ("env.num_active=3", "at most num_agents"),
-    ("learner.exploration=greedy", "learner.exploration = 'greedy' is not allowed"),
-    ("oops", "not of the form a.b=value"),
-])
-def test_bad_values_give_one_sentence(override, words):
-    with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")) as e:
-        load_config(f"{ROOT}/configs/gridworld_cq_lambda.yaml", [override])
-    assert "\n" not in str(e.value)
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in Path(ROOT, "configs").glob("*.yaml")))

@@ -15,6 +15,7 @@ sections by the models their registry entries name. Every failure becomes one
 from __future__ import annotations
 
 import copy
+import stat
 from pathlib import Path
 from typing import Any, Literal
 
@@ -68,6 +69,8 @@ def _describe(err: dict, prefix: str, model: type[BaseModel]) -> str:
     value = err.get("input")
     msg = err["msg"][0].lower() + err["msg"][1:]
     msg = msg.removeprefix("value error, ")
+    if not loc and isinstance(value, dict):  # a check across keys: its message names them
+        return f"{key or 'config'}: {msg}"
     return f"{key} = {value!r} is not allowed: {msg}"
 
 
@@ -118,7 +121,8 @@ def apply_overrides(data: dict, overrides: list[tuple[list[str], Any]]) -> dict:
             if child is None:
                 child = node[part] = {}
             if not isinstance(child, dict):
-                raise ConfigError(f"override {'.'.join(path)!r}: {part!r} is not a section")
+                raise ConfigError(f"override {'.'.join(path)!r}: {part!r} is not a section "
+                                  "(the sections are env, learner and run)")
             node = child
         node[path[-1]] = value
     return data
@@ -126,10 +130,13 @@ def apply_overrides(data: dict, overrides: list[tuple[list[str], Any]]) -> dict:
 
 def read_yaml(path: str | Path) -> dict:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file {str(path)!r} does not exist or is not a file")
     try:
+        mode = path.stat().st_mode  # not is_file(): that hides a permission error
+        if not stat.S_ISREG(mode):
+            raise ConfigError(f"config file {str(path)!r} is not a file")
         text = path.read_text()
+    except (FileNotFoundError, NotADirectoryError):
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
     except OSError as exc:
         raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror}") from None
     except UnicodeDecodeError:
@@ -140,25 +147,43 @@ def read_yaml(path: str | Path) -> dict:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         raise ConfigError(f"config file {str(path)!r} is not valid YAML{where}") from None
+    if data is None:
+        raise ConfigError(f"config file {str(path)!r} is empty: it must hold a mapping with "
+                          "the keys experiment, env, learner and run")
     if not isinstance(data, dict):
         raise ConfigError(
             f"config file {str(path)!r} must hold a mapping, got {type(data).__name__}")
     return data
 
 
+def check_out_dir(key: str, path: str | Path) -> Path:
+    """``path`` if outputs can go there: a directory, or a path whose nearest existing
+    ancestor is one (so it can be created); else a ConfigError naming ``key``."""
+    path = Path(path)
+    probe = path
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir():
+        where = "it is a file" if probe == path else f"{str(probe)!r} is a file"
+        raise ConfigError(f"{key} = {str(path)!r} is not allowed: {where}, and the outputs "
+                          "need a directory")
+    return path
+
+
 class Resolved:
     """A validated experiment: the raw dict plus the typed env, learner and run options."""
 
     def __init__(self, data: dict):
-        from jaxmarl_lab.core.registry import env_spec, learner_spec
+        from jaxmarl_lab.core.registry import env_spec, learner_spec, list_envs, list_learners
 
         top = validate_model(ExperimentConfig, data)
         env_data = dict(top.env)
         learner_data = dict(top.learner)
-        if "id" not in env_data:
-            raise ConfigError("missing required key 'env.id'")
-        if "id" not in learner_data:
-            raise ConfigError("missing required key 'learner.id'")
+        for section, ids, names in (("env", env_data, list_envs),
+                                    ("learner", learner_data, list_learners)):
+            if "id" not in ids:
+                raise ConfigError(f"missing required key '{section}.id'; allowed: "
+                                  + ", ".join(repr(n) for n in names()))
         self.env_spec = env_spec(str(env_data.pop("id")))
         self.learner_spec = learner_spec(str(learner_data.pop("id")))
         self.env_options = validate_model(self.env_spec.options, env_data, "env")
@@ -209,6 +234,7 @@ __all__ = [
     "Resolved",
     "RunConfig",
     "apply_overrides",
+    "check_out_dir",
     "load_config",
     "parse_overrides",
     "read_yaml",

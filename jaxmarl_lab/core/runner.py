@@ -24,8 +24,8 @@ import numpy as np
 import yaml
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import (Resolved, apply_overrides, parse_overrides, read_yaml,
-                                     shape_keys_differ)
+from jaxmarl_lab.core.config import (Resolved, apply_overrides, check_out_dir, parse_overrides,
+                                     read_yaml, shape_keys_differ)
 from jaxmarl_lab.core.devices import place_runs
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
 from jaxmarl_lab.core.learner import chunk_over_runs
@@ -214,6 +214,18 @@ class RunBatch:
 CPU_GROUP_BYTES = 1 << 20
 
 
+def check_group_size(cfg: Resolved) -> None:
+    """An explicit ``run.group_size`` must split evenly over the devices: a group the devices
+    do not divide would run on one of them (:func:`place_runs`), a silent slowdown of up to
+    the device count, so it is refused before anything is built or written."""
+    size, devices = cfg.run.group_size, jax.device_count()
+    if size is not None and devices > 1 and size % devices:
+        raise ConfigError(
+            f"run.group_size = {size} is not allowed: each group's runs are split evenly over "
+            f"the {devices} devices, so it must be a multiple of {devices} (or unset, and "
+            "the runner picks one)")
+
+
 def group_size(cfg: Resolved, state) -> int:
     """Runs per compiled call: ``run.group_size``; on a GPU all runs; on a CPU as many runs
     per device as fit in :data:`CPU_GROUP_BYTES` (a power of two). A run's size is what its
@@ -233,9 +245,7 @@ def group_size(cfg: Resolved, state) -> int:
 
 def new_run_dir(cfg: Resolved) -> Path:
     """``out_dir/experiment/name``; a default (timestamp) name gets a suffix if taken."""
-    root = Path(cfg.run.out_dir)
-    if root.exists() and not root.is_dir():
-        raise ConfigError(f"run.out_dir = {str(root)!r} is not allowed: it is a file")
+    root = check_out_dir("run.out_dir", cfg.run.out_dir)
     if cfg.run.name is not None:
         run_dir = root / cfg.experiment / cfg.run.name
         if run_dir.exists():
@@ -273,17 +283,24 @@ def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run: it needs config.yaml and checkpoints/"
         )
+    # orbax names a finished checkpoint by its step; a save cut short is a *-tmp-* directory
+    if not any(p.name.isdigit() for p in (run_dir / "checkpoints").iterdir()):
+        raise ConfigError(
+            f"run directory {str(run_dir)!r} is not a run that can be resumed: it has no "
+            "finished checkpoint in checkpoints/ (it stopped before its first save); train "
+            "it again")
     old = read_yaml(path)
-    parsed = parse_overrides(list(overrides))
-    for keys, _ in parsed:
+    overrides = list(overrides)
+    parsed = parse_overrides(overrides)
+    for item, (keys, _) in zip(overrides, parsed):
         if keys[:2] in (["run", "num_runs"], ["run", "seed"]):
             raise ConfigError(
-                f"override {'.'.join(keys)!r} is not allowed when resuming: it sets the runs "
-                "the checkpoint holds")
+                f"override {item!r} is not allowed when resuming: it sets the runs the "
+                "checkpoint holds")
         if keys[0] != "run":
             raise ConfigError(
-                f"override {'.'.join(keys)!r} is not allowed when resuming: only run.* keys "
-                "can change, the rest would change what was trained"
+                f"override {item!r} is not allowed when resuming: only run.* keys can change, "
+                "the rest would change what was trained"
             )
     cfg = Resolved(apply_overrides(old, parsed))
     diffs = shape_keys_differ(old, cfg.data)
@@ -299,6 +316,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     With ``run_dir=None`` nothing is written (used by reproductions and benchmarks);
     ``hyper`` and ``env_params`` give each run its own traced values (see
     :func:`init_states`)."""
+    check_group_size(cfg)
     learner = cfg.learner_spec.learner
     state = init_states(cfg, hyper=hyper, env_params=env_params)
     chunk_fn = jax.jit(chunk_over_runs(learner))

@@ -1,0 +1,205 @@
+"""Bad input, one table (issue 10): every case is one ``error:`` sentence naming the key, the
+value and what is allowed, exit 2, no traceback, and nothing written.
+
+The CLI runs in-process (``main(argv)``) in an empty working directory holding only the
+fixture files below; afterwards that directory must hold exactly those files, unchanged, so
+a case that wrote anything (a run directory, a figure, a checkpoint) fails. Tokens in upper
+case are fixture paths (see :func:`workdir`).
+
+Not here: a sweep axis on an unknown key (there is no sweep command yet, issue 6).
+"""
+
+import contextlib
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+import yaml
+
+from jaxmarl_lab.cli import main
+from jaxmarl_lab.core.config import load_config
+from conftest import ROOT
+
+CONFIGS = Path(ROOT, "configs")
+
+GE1 = "greater than or equal to 1"
+
+#: (command line, fragments that must all appear in the one error line)
+CASES = [
+    # -- unknown names, with a did-you-mean ------------------------------------------------
+    ("train GRID env.id=gridwrld", ["'gridwrld'", "did you mean 'gridworld'"]),
+    ("train GRID learner.id=cq_lamda", ["'cq_lamda'", "did you mean 'cq_lambda'"]),
+    ("train GRID learner.gama=0.9", ["'learner.gama'", "did you mean 'gamma'"]),
+    ("train GRID run.num_run=2", ["'run.num_run'", "did you mean 'num_runs'"]),
+    ("train GRID env.num_agent=2", ["'env.num_agent'", "did you mean 'num_agents'"]),
+    ("train GRID runs.num_runs=2", ["'runs'", "did you mean 'run'"]),
+    ("train TYPO_TOP", ["'experimnt'", "did you mean 'experiment'"]),
+    ("reproduce cq-lambda-gridwrld", ["'cq-lambda-gridwrld'", "did you mean"]),
+    ("render transprot --out OUT", ["'transprot'", "did you mean 'transport'"]),
+    ("render gridworld --out OUT", ["'gridworld'", "'predator_flocking'", "'transport'"]),
+    ("render transport --out OUT num_agnets=3", ["'env.num_agnets'", "'num_agents'"]),
+    ("frobnicate", ["'frobnicate'", "choose from"]),
+    ("train GRID --frobnicate", ["--frobnicate", "jaxmarl-lab train --help"]),
+    # -- wrong types ------------------------------------------------------------------------
+    ("train GRID env.num_agents=two", ["env.num_agents", "'two'", "valid integer"]),
+    ("train GRID run.num_runs=2.5", ["run.num_runs", "2.5", "valid integer"]),
+    ("train GRID run.tensorboard=maybe", ["run.tensorboard", "'maybe'", "valid boolean"]),
+    ("train GRID learner=5", ["learner", "5", "valid dictionary"]),
+    ("train GRID learner.exploration=greedy", ["learner.exploration", "'greedy'",
+                                               "'softmax'"]),
+    ("train GRID run.on_nonfinite=ignore", ["run.on_nonfinite", "'ignore'", "'drop_run'"]),
+    ("train GRID learner.collaborators=[[0],[]]", ["learner.collaborators[0]", "[0]"]),
+    ("train GRID learner.collaborators=[[1]]", ["learner.collaborators", "one list per agent"]),
+    # -- counts below 1 ---------------------------------------------------------------------
+    ("train GRID learner.n_episodes=-5", ["learner.n_episodes", "-5", GE1]),
+    ("train GRID run.num_runs=0", ["run.num_runs", "0", GE1]),
+    ("train GRID run.checkpoint_every=0", ["run.checkpoint_every", "0", GE1]),
+    ("train GRID run.max_to_keep=-1", ["run.max_to_keep", "-1", GE1]),
+    ("train GRID run.seed=-1", ["run.seed", "-1", "greater than or equal to 0"]),
+    ("train GRID env.max_steps=0", ["env.max_steps", "0", GE1]),
+    ("evaluate RUN --episodes 0", ["--episodes", "0", "at least 1"]),
+    ("evaluate RUN --max-steps=-3", ["--max-steps", "-3", "at least 1"]),
+    ("evaluate RUN --episodes many", ["--episodes", "'many'", "integer"]),
+    ("render transport --out OUT --steps 0", ["--steps", "0", "at least 1"]),
+    ("render transport --out OUT --seed x", ["--seed", "'x'", "not an integer"]),
+    ("render transport --out OUT --seed=-1", ["--seed", "-1", "at least 0"]),
+    ("reproduce cq-lambda-gridworld --runs 0", ["--runs", "0", "at least 1"]),
+    ("reproduce cq-lambda-gridworld --runs lots", ["--runs", "'lots'", "integer"]),
+    # -- probabilities, rates and weights out of range --------------------------------------
+    ("train GRID learner.lambda=1.5", ["learner.lambda", "1.5", "less than or equal to 1"]),
+    ("train GRID learner.gamma=-0.1", ["learner.gamma", "-0.1", "greater than or equal to 0"]),
+    ("train GRID learner.alpha0=0", ["learner.alpha0", "0", "greater than 0"]),
+    ("train BAG learner.epsilon=2", ["learner.epsilon", "2", "less than or equal to 1"]),
+    ("train BAG env.swing_keep=1.5", ["env.swing_keep", "1.5", "less than or equal to 1"]),
+    ("train BAG env.open_rate=[0.1,-1,0]", ["env.open_rate", "-1", "non-negative"]),
+    ("train BAG env.speeds=[1000]", ["env.speeds", "[1000]", "at least 2 items"]),
+    ("train GAME env.k=3", ["env.k", "3", "less than or equal to 0"]),
+    ("render transport --out OUT failure_fraction=2",
+     ["env.failure_fraction", "2", "less than or equal to 1"]),
+    ("render transport --out OUT num_agents=1", ["env.num_agents", "1", "greater than or "
+                                                 "equal to 2"]),
+    ("train GRID env.num_active=3", ["error: env: num_active = 3", "at most num_agents = 2"]),
+    # -- files ------------------------------------------------------------------------------
+    ("train missing.yaml", ["'missing.yaml'", "does not exist"]),
+    ("train A_DIR", ["'A_DIR'", "not a file"]),
+    ("train UNREADABLE", ["'UNREADABLE'", "cannot be read", "ermission denied"]),
+    ("train BINARY", ["'BINARY'", "not UTF-8 text"]),
+    ("train MALFORMED", ["'MALFORMED'", "not valid YAML", "line 2"]),
+    ("train A_LIST", ["'A_LIST'", "must hold a mapping", "list"]),
+    ("train EMPTY", ["'EMPTY'", "is empty"]),
+    ("train NO_ENV_ID", ["missing required key 'env.id'", "'gridworld'"]),
+    ("train GRID run.out_dir=A_FILE", ["run.out_dir", "'A_FILE'", "is a file"]),
+    ("train GRID run.name=TAKEN run.out_dir=.", ["run.name", "'TAKEN'", "already exists"]),
+    ("render transport --out A_FILE", ["--out", "'A_FILE'", "is a file"]),
+    ("reproduce cq-lambda-gridworld --out A_FILE", ["--out", "'A_FILE'", "is a file"]),
+    # -- resuming, evaluating what is not a run ---------------------------------------------
+    ("train --resume A_DIR", ["'A_DIR'", "is not a run", "config.yaml"]),
+    ("train --resume A_FILE", ["'A_FILE'", "is not a run"]),
+    ("evaluate A_DIR", ["'A_DIR'", "is not a run"]),
+    ("train --resume NO_CKPT", ["'NO_CKPT'", "is not a run", "no finished checkpoint"]),
+    ("train --resume RUN learner.gamma=0.5", ["'learner.gamma=0.5'", "only run.* keys"]),
+    ("train --resume RUN run.num_runs=3", ["'run.num_runs=3'", "not allowed when resuming"]),
+    ("train --resume RUN run.checkpoint_every=0", ["run.checkpoint_every", "0"]),
+    ("train", ["train needs a CONFIG file or --resume RUN_DIR"]),
+    # -- overrides --------------------------------------------------------------------------
+    ("train GRID oops", ["'oops'", "a.b=value"]),
+    ("train GRID learner..gamma=1", ["'learner..gamma=1'", "a.b=value"]),
+    ("train GRID learner.gamma=[0.9", ["'learner.gamma=[0.9'", "not valid YAML"]),
+    ("train GRID experiment.name=x", ["'experiment.name'", "not a section", "env, learner"]),
+    ("render transport --out OUT body.radius=1", ["'body.radius'", "key=value"]),
+]
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    """An empty working directory with the fixture files the cases name; yields it and the
+    path of each token that is not a file in it."""
+    monkeypatch.chdir(tmp_path)
+    for token, name in (("GRID", "gridworld_cq_lambda.yaml"), ("BAG", "bag_shaking_q_lambda.yaml"),
+                        ("GAME", "penalty_game_ivq.yaml")):
+        Path(token).write_text((CONFIGS / name).read_text())
+    grid = yaml.safe_load((CONFIGS / "gridworld_cq_lambda.yaml").read_text())
+    Path("TYPO_TOP").write_text(yaml.safe_dump({**grid, "experimnt": "x"}))
+    Path("NO_ENV_ID").write_text(yaml.safe_dump({**grid, "env": {"num_agents": 2}}))
+    Path("MALFORMED").write_text("env: {id: gridworld\nlearner: [")
+    Path("BINARY").write_bytes(b"\xff\xfe\x00bad")
+    Path("A_LIST").write_text("- env\n- learner\n")
+    Path("EMPTY").write_text("# nothing but a comment\n")
+    Path("A_FILE").write_text("x")
+    Path("A_DIR").mkdir()
+    Path("gridworld_cq_lambda", "TAKEN").mkdir(parents=True)
+    # a run directory as train writes it, and one whose training stopped before a checkpoint
+    resolved = yaml.safe_dump(load_config("GRID").data, sort_keys=False)
+    for run, step in (("RUN", "5"), ("NO_CKPT", "5.orbax-checkpoint-tmp-1")):
+        Path(run, "checkpoints", step).mkdir(parents=True)
+        Path(run, "config.yaml").write_text(resolved)
+    # a file nobody but root may read, in a directory anyone may enter (pytest's tmp_path is
+    # private to its owner, which would make the case one of an unreachable file)
+    with tempfile.TemporaryDirectory() as shared:
+        Path(shared).chmod(0o755)
+        unreadable = Path(shared, "unreadable.yaml")
+        unreadable.write_text(yaml.safe_dump(grid))
+        unreadable.chmod(0)
+        yield tmp_path, {"UNREADABLE": str(unreadable)}
+
+
+def snapshot(root: Path) -> dict:
+    return {p.relative_to(root).as_posix(): (p.is_dir(), p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*"))}
+
+
+@contextlib.contextmanager
+def unprivileged():
+    """As root every file is readable: act as nobody, so a mode-0 file cannot be read."""
+    if os.geteuid() != 0:
+        yield
+        return
+    os.seteuid(65534)
+    try:
+        yield
+    finally:
+        os.seteuid(0)
+
+
+@pytest.mark.parametrize("line, fragments", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_sentence_exit_2_nothing_written(line, fragments, workdir, capsys):
+    root, paths = workdir
+    before = snapshot(root)
+    argv = [paths.get(a, a) for a in shlex.split(line)]
+    for token, path in paths.items():
+        fragments = [f.replace(token, path) for f in fragments]
+    guard = unprivileged() if "UNREADABLE" in line else contextlib.nullcontext()
+    with guard:
+        code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 2, (code, out, err)
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err and out == "", (out, err)
+    for fragment in fragments:
+        assert fragment in err, (fragment, err)
+    assert snapshot(root) == before, "something was written"
+
+
+def test_enough_cases():
+    assert len(CASES) >= 30
+
+
+def test_a_group_size_the_devices_do_not_divide_is_refused(tmp_path):
+    """With 2 host devices (set before jax starts, so in a fresh process), ``run.group_size =
+    3`` cannot split the runs evenly; it is refused before anything is written."""
+    env = {**os.environ, "JAXMARL_HOST_DEVICES": "2", "PYTHONPATH": ROOT}
+    env.pop("XLA_FLAGS", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxmarl_lab", "train", str(CONFIGS / "gridworld_cq_lambda.yaml"),
+         "run.group_size=3", f"run.out_dir={tmp_path}/runs", "--quiet"],
+        capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert "run.group_size = 3" in err and "multiple of 2" in err, err
+    assert list(tmp_path.iterdir()) == []
+
