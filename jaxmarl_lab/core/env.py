@@ -9,6 +9,13 @@ flags ``[num_agents]``. Every state carries ``active: bool[num_agents]`` (DESIGN
 
 ``step`` returns ``info`` with at least ``terminated`` and ``truncated`` (``done`` is their
 ``or``), so learners bootstrap through time limits but not through terminal states.
+
+Misuse is caught at trace time, once for every env: ``step`` starts with
+:meth:`Env.check_step` and ``reset`` with :meth:`Env.check_params`, which refuse actions of
+the wrong shape or dtype and a params object of another env with one sentence (a
+:class:`ConfigError`). The checks read only static shapes and types, so the compiled step
+is unchanged but for the action space's ``coerce`` (a clip), which maps bad values (out of
+range, NaN, inf) to valid actions instead of crashing a batch mid-run.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from typing import Any, ClassVar
 import jax
 import jax.numpy as jnp
 
+from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.spaces import Box, Discrete
 
 Space = Discrete | Box
@@ -31,6 +39,8 @@ class Env:
     #: "agent": each agent's episode ends and restarts on its own (independent learners in
     #: one world, as in the CQ(lambda) grid world); "team": the episode ends for all at once.
     reset_mode: ClassVar[str] = "team"
+    #: the class of this env's params; ``step`` and ``reset`` refuse any other
+    params_type: ClassVar[type | None] = None
 
     @property
     def num_agents(self) -> int:
@@ -58,6 +68,36 @@ class Env:
         self, key: jax.Array, state: Any, actions: jax.Array, params: Any
     ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict]:
         raise NotImplementedError
+
+    def check_params(self, params: Any) -> None:
+        """A ConfigError unless ``params`` is of :attr:`params_type` (trace time)."""
+        want = self.params_type
+        if want is not None and not isinstance(params, want):
+            raise ConfigError(
+                f"{type(self).__name__} takes params of type {want.__name__} (from make() or "
+                f"env.default_params()), got {type(params).__name__}")
+
+    def check_step(self, actions: Any, params: Any, batch: tuple[int, ...] = ()) -> jax.Array:
+        """The actions as ``step`` reads them (the action space's ``coerce``), after checking
+        at trace time that ``params`` is this env's and that the actions are a real or
+        integer array of shape ``(num_agents, *action_space.shape, *batch)``; ``batch`` is
+        for envs that also step batch-last states."""
+        self.check_params(params)
+        space, name = self.action_space, type(self).__name__
+        try:
+            actions = jnp.asarray(actions)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{name} takes actions as a numeric array ({space.describe()}), "
+                              f"got {type(actions).__name__}") from None
+        shape = (self.num_agents, *space.shape, *batch)
+        if actions.shape != shape:
+            raise ConfigError(f"{name} takes actions of shape {shape} ({space.describe()}), "
+                              f"got shape {actions.shape}")
+        if not (jnp.issubdtype(actions.dtype, jnp.integer)
+                or jnp.issubdtype(actions.dtype, jnp.floating)):
+            raise ConfigError(f"{name} takes integer or real actions ({space.describe()}), "
+                              f"got dtype {actions.dtype}")
+        return space.coerce(actions)
 
 
 @dataclasses.dataclass(frozen=True)

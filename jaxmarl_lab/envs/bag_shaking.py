@@ -148,6 +148,7 @@ class BagShaking(Env):
     #: the trial time Z(P1) is recorded by learners at each trial's end
     episode_info_keys = ("elapsed",)
     action_mask = ACTION_MASK
+    params_type = BagParams
 
     @property
     def num_agents(self) -> int:
@@ -165,6 +166,7 @@ class BagShaking(Env):
         return build(BagShakingOptions(num_agents=self.n_agents, num_items=self.num_items))[1]
 
     def reset(self, key, params):
+        self.check_params(params)
         n = self.n_agents
         state = BagState(
             gripper=jnp.zeros(n, jnp.int32),
@@ -189,6 +191,7 @@ class BagShaking(Env):
         return there, axis, length, speed, seconds
 
     def step(self, key, state, actions, params):
+        actions = self.check_step(actions, params)
         n = self.n_agents
         there, axis, length, speed, seconds = self.move(state, actions, params)
         impulse = (speed / params.reference_speed) ** params.speed_exponent * \

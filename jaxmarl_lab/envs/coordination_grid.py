@@ -85,6 +85,7 @@ class CoordinationGrid(Env):
     moves: str = "simultaneous"
     collisions: str = "allow"
     solo_centre_ends: bool = False
+    params_type = CoordinationGridParams
 
     @property
     def num_agents(self) -> int:
@@ -100,7 +101,7 @@ class CoordinationGrid(Env):
 
     @property
     def action_space(self) -> Discrete:
-        return Discrete(5 if self.allow_stay else 4)
+        return Discrete(5, nan_action=4) if self.allow_stay else Discrete(4)
 
     def cell(self, row, col):
         """Observation (flat cell index) of a 1-based (row, col)."""
@@ -116,11 +117,13 @@ class CoordinationGrid(Env):
         return (pos[:, 0] * self.size + pos[:, 1]).astype(jnp.int32)
 
     def reset(self, key, params):
+        self.check_params(params)
         pos = jnp.asarray(self.starts, jnp.int32) - 1
         state = CoordinationGridState(pos=pos, time=jnp.int32(0), active=jnp.ones(2, bool))
         return self._obs(pos), state
 
     def step(self, key, state, actions, params):
+        actions = self.check_step(actions, params)
         moves = jnp.asarray(MOVES)[actions]
         if self.moves == "alternating":
             moves = jnp.where((jnp.arange(2) == state.time % 2)[:, None], moves, 0)

@@ -121,6 +121,7 @@ class GridWorld(Env):
     n_agents: int = 1
     layout: str = DEFAULT_MAP.strip()
     reset_mode = "agent"
+    params_type = GridWorldParams
 
     @functools.cached_property
     def _parsed(self):
@@ -208,6 +209,7 @@ class GridWorld(Env):
         return jnp.where(state.active, idx, 0).astype(jnp.int32)
 
     def reset(self, key, params):
+        self.check_params(params)
         n = self.n_agents
         state = GridWorldState(
             pos=jnp.broadcast_to(jnp.asarray(self.start, jnp.int32), (n, 2)),
@@ -217,6 +219,7 @@ class GridWorld(Env):
         return self._obs(state), state
 
     def step(self, key, state, actions, params):
+        actions = self.check_step(actions, params)
         nxt, blocked = (jnp.asarray(t) for t in self.transitions)
         here = self.state_index(state.pos[:, 0], state.pos[:, 1])
         ok = ~blocked[here, actions]

@@ -63,7 +63,8 @@ def pure_nash_equilibria(payoff: np.ndarray) -> list[tuple[int, int]]:
         payoff = np.stack([payoff, payoff])
     a_count, b_count = payoff.shape[1:]
     return [(a, b) for a, b in itertools.product(range(a_count), range(b_count))
-            if payoff[0, a, b] >= payoff[0, :, b].max() and payoff[1, a, b] >= payoff[1, a, :].max()]
+            if payoff[0, a, b] >= payoff[0, :, b].max()
+            and payoff[1, a, b] >= payoff[1, a, :].max()]
 
 
 def optimal_joint_actions(payoff: np.ndarray) -> list[tuple[int, int]]:
@@ -94,6 +95,7 @@ class MatrixGame(Env):
     max_steps: int = 1
     #: the grid shape of the (single) cell, so learners can treat both games alike
     num_cells: int = 1
+    params_type = MatrixGameParams
 
     @property
     def num_agents(self) -> int:
@@ -112,10 +114,12 @@ class MatrixGame(Env):
                                 max_steps=jnp.int32(1))
 
     def reset(self, key, params):
+        self.check_params(params)
         state = MatrixGameState(time=jnp.int32(0), active=jnp.ones(2, bool))
         return jnp.zeros(2, jnp.int32), state
 
     def step(self, key, state, actions, params):
+        actions = self.check_step(actions, params)
         a, b = actions[0], actions[1]
         reward = params.payoff[:, a, b].astype(jnp.float32)
         total = params.payoff.sum(0)

@@ -27,8 +27,9 @@ which becomes the robot's gamma target. A robot keeps the action it took until i
 state differs from the state it decided in; only then (and when safe places first appear)
 does the env take the newly proposed action. ``info["action"]`` is the action applied.
 Before any safe place exists actions are ignored and every target is the rally point.
-Out-of-range actions are clipped to ``0..3`` (documented, not an error); a wrong shape is a
-``ValueError`` at trace time.
+Out-of-range actions are clipped to ``0..3`` (documented, not an error; NaN is 0); a wrong
+shape or dtype or the params of another env is a ``ConfigError`` at trace time
+(``Env.check_step``, with the batch axes of a batch-last state).
 
 State, observation and reward (Sec. IV-B-1). ``s_i = [n_p, d_p^1..d_p^{n_p}, |N_i^a|]``: the
 number of predators within R2, each one's attack direction (east, west, south, north: the
@@ -173,6 +174,7 @@ class PredatorFlocking(Env):
     neighbour_cap: int = 14  # |N_i| in the state is capped here
     hold: str = "state"  # a robot re-decides when its "state" or only its "predator" part changes
     bump_form: str = "poly"
+    params_type = PredatorParams
 
     @property
     def num_agents(self) -> int:
@@ -203,6 +205,7 @@ class PredatorFlocking(Env):
     # -- reset -------------------------------------------------------------------------
 
     def reset(self, key, params: PredatorParams):
+        self.check_params(params)
         # one obstacle slot at least (unused when max_obstacles = 0): orbax cannot save
         # zero-size arrays
         n, P, K = self.max_agents, self.max_predators, max(self.max_obstacles, 1)
@@ -339,10 +342,7 @@ class PredatorFlocking(Env):
     def step(self, key, state: PredatorState, actions, params: PredatorParams):
         del key  # the dynamics are deterministic; randomness is in reset
         n = self.max_agents
-        if actions.shape[:1] != (n,) or actions.shape[1:] != state.t.shape:
-            raise ValueError(f"predator_flocking expects actions of shape {(n, *state.t.shape)} "
-                             f"(one safe place 0..3 per robot), got {actions.shape}")
-        proposed = jnp.clip(jnp.nan_to_num(actions), 0, NUM_SAFE_PLACES - 1).astype(jnp.int32)
+        proposed = self.check_step(actions, params, batch=state.t.shape)
         state = self._move_predators(state, params)
         had_places = state.seen > 0
         state = self._safe_places(state, params)

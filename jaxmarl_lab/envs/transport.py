@@ -42,8 +42,8 @@ the control period ``dt`` = 0.1 s (ARGoS's default tick), wheel speeds clipped t
 ``[-10, 10]`` cm/s. Bad values are clipped, not rejected, since a policy's output must
 not crash a batch: a discrete index outside 0..8 is clipped into it (a float index is
 rounded; NaN means 4, no change); a continuous NaN is 0 and anything else is clipped to
-``[-delta, delta]``. A wrong shape or a complex dtype is a :class:`ConfigError` at trace
-time naming the shape.
+``[-delta, delta]``. A wrong shape or dtype (complex, bool) or the params of another env
+is a :class:`ConfigError` at trace time (``Env.check_step``, as for every env).
 
 Reward per robot, eq. 2: ``-2 + cos(CG, C_t - C_{t-1}) - mean(p)``, with ``CG`` taken
 before the move (so moving straight at the goal scores 1), the cosine 0 when the object did
@@ -66,7 +66,6 @@ from pydantic import Field, model_validator
 
 from jaxmarl_lab.core.config import Options
 from jaxmarl_lab.core.env import Env
-from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_env
 from jaxmarl_lab.core.spaces import Box, Discrete
 from jaxmarl_lab.dynamics import aggregate as A
@@ -159,6 +158,7 @@ class Transport(Env):
     #: bounds of a continuous action (the option ``delta`` at build time)
     action_bound: float = 0.1
     reset_mode = "team"
+    params_type = TransportParams
 
     @property
     def num_agents(self) -> int:
@@ -175,7 +175,7 @@ class Transport(Env):
     @property
     def action_space(self):
         if self.action_type == "discrete":
-            return Discrete(NUM_DISCRETE)
+            return Discrete(NUM_DISCRETE, nan_action=4)  # 4: no change
         return Box(-self.action_bound, self.action_bound, (2,))
 
     def default_params(self) -> TransportParams:
@@ -189,6 +189,7 @@ class Transport(Env):
     # -- reset ---------------------------------------------------------------------------
 
     def reset(self, key, params: TransportParams):
+        self.check_params(params)
         n, k = self.max_agents, self.max_cylinders
         f32 = jnp.float32
         # one draw of every uniform number an episode needs (one RNG call, no splits)
@@ -281,28 +282,16 @@ class Transport(Env):
     # -- step ----------------------------------------------------------------------------
 
     def wheel_changes(self, actions, params: TransportParams):
-        """``(dv_l, dv_r)[n]`` in cm/s from the actions, bad values clipped (module doc)."""
-        n = self.max_agents
-        actions = jnp.asarray(actions)
-        if jnp.issubdtype(actions.dtype, jnp.complexfloating):
-            raise ConfigError(f"transport actions must be real numbers, got {actions.dtype}")
+        """``(dv_l, dv_r)[n]`` in cm/s from actions read by ``check_step`` (module doc)."""
         d = params.delta
         if self.action_type == "discrete":
-            if actions.shape != (n,):
-                raise ConfigError(f"transport takes discrete actions of shape ({n},) (one index "
-                                  f"0..8 per robot slot), got shape {actions.shape}")
-            if jnp.issubdtype(actions.dtype, jnp.floating):
-                actions = jnp.round(jnp.nan_to_num(actions, nan=4.0, posinf=8, neginf=0))
-            a = jnp.clip(actions, 0, NUM_DISCRETE - 1).astype(jnp.int32)
-            return (a // 3 - 1) * d, (a % 3 - 1) * d
-        if actions.shape != (n, 2):
-            raise ConfigError(f"transport takes continuous actions of shape ({n}, 2) "
-                              f"((dv_l, dv_r) per robot slot), got shape {actions.shape}")
-        a = jnp.clip(jnp.nan_to_num(actions.astype(jnp.float32), nan=0.0), -d, d)
+            return (actions // 3 - 1) * d, (actions % 3 - 1) * d
+        a = jnp.clip(actions, -d, d)
         return a[:, 0], a[:, 1]
 
     def step(self, key, state: TransportState, actions, params: TransportParams):
         del key  # the dynamics are deterministic; failures were drawn at reset
+        actions = self.check_step(actions, params)
         body = params.body
         dl, dr = self.wheel_changes(actions, params)
         on = state.active
