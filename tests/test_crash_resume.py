@@ -5,6 +5,7 @@ and metrics equal the uninterrupted run's, and no checkpoint on disk is ever unr
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -143,3 +144,79 @@ def test_a_full_disk_is_a_clear_error_and_the_last_checkpoint_stays(tmp_path, mo
     state, _ = checkpoint.restore(mgr, init_states(killed_cfg))
     for x, y in zip(jax.tree.leaves(reference.state), jax.tree.leaves(state)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _fill_a_small_filesystem(mount: str, out: str) -> None:
+    """Run by the test below inside ``unshare -rm`` (a mount namespace of its own, so the
+    tmpfs is seen by this process and its children alone and vanishes with them): train one
+    chunk onto a tmpfs, shrink the tmpfs to what is used plus 8 pages (room for a metrics
+    line, not for a checkpoint), resume with the CLI in a child process, then give the space
+    back and resume again. Writes what it saw to ``out`` as JSON."""
+    from jaxmarl_lab.cli import main
+    from jaxmarl_lab.core.runner import new_run_dir
+
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", mount], check=True)
+    config = ROOT + "/configs/gridworld_cq_lambda.yaml"
+    overrides = ["learner.n_episodes=6", "learner.steps_per_chunk=200", "run.num_runs=2",
+                 "run.checkpoint_every=1", "run.progress=false", f"run.out_dir={mount}",
+                 "run.name=small"]
+    cfg = load_config(config, [*overrides, "run.max_chunks=1"])
+    first = train(cfg, new_run_dir(cfg), quiet=True)  # checkpoint 1
+    run_dir = Path(mount) / "gridworld_cq_lambda" / "small"
+    fs = os.statvfs(mount)
+    used = (fs.f_blocks - fs.f_bfree) * fs.f_frsize
+    subprocess.run(["mount", "-o", f"remount,size={used + 8 * 4096}", mount], check=True)
+    # the command as users run it, so that all it prints (interpreter exit included) is seen
+    proc = subprocess.run([sys.executable, "-m", "jaxmarl_lab", "train", "--resume",
+                           str(run_dir), "run.max_chunks=null", "--quiet"],
+                          capture_output=True, text=True, cwd=ROOT)
+    partial = sorted(p.name for p in (run_dir / "checkpoints").iterdir()
+                     if not p.name.isdigit())
+    listed = checkpoints_readable(run_dir)  # every checkpoint listed restores
+    mgr = checkpoint.manager(run_dir / "checkpoints", cfg.run.max_to_keep)
+    state, meta = checkpoint.restore(mgr, init_states(cfg))
+    same = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
+               zip(jax.tree.leaves(first.state), jax.tree.leaves(state)))
+    subprocess.run(["mount", "-o", "remount,size=16m", mount], check=True)
+    again = main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"])
+    Path(out).write_text(json.dumps({
+        "full_exit": proc.returncode, "error": proc.stderr, "partial": partial, "listed": listed,
+        "restored_chunk": meta["chunk"], "restored_equals_saved": same,
+        "resumed_exit": again,
+        "finished": json.loads((run_dir / "summary.json").read_text())["finished"],
+        "leftover": [p.name for p in (run_dir / "checkpoints").iterdir()
+                     if not p.name.isdigit()]}))
+
+
+def test_a_real_full_filesystem_is_a_clear_error_and_the_last_checkpoint_stays(tmp_path):
+    """The full disk for real: a tmpfs a few pages larger than one run's first checkpoint.
+    Skipped where no tmpfs can be mounted in a user namespace (no ``unshare``, user
+    namespaces disabled, or a seccomp policy that forbids mount)."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    probe = subprocess.run(["unshare", "-rm", "mount", "-t", "tmpfs", "-o", "size=64k",
+                            "tmpfs", str(mount)], capture_output=True, text=True) \
+        if shutil.which("unshare") else None
+    if probe is None or probe.returncode != 0:
+        pytest.skip("cannot mount a tmpfs in a user namespace here: "
+                    + (probe.stderr.strip() if probe else "no unshare"))
+    out = tmp_path / "seen.json"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]),
+               JAX_COMPILATION_CACHE_DIR=str(tmp_path / "jax-cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    proc = subprocess.run(["unshare", "-rm", sys.executable, __file__, str(mount), str(out)],
+                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    seen = json.loads(out.read_text())
+    assert seen["full_exit"] == 4, seen
+    err = seen["error"]
+    assert err.startswith("error: could not save the checkpoint of chunk 2") and \
+        "No space left on device" in err and "chunk 1 is intact" in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert seen["listed"] == 1 and seen["restored_chunk"] == 1
+    assert seen["restored_equals_saved"], "checkpoint 1 changed after the failed save"
+    assert seen["resumed_exit"] == 0 and seen["finished"] and seen["leftover"] == [], seen
+
+
+if __name__ == "__main__":
+    _fill_a_small_filesystem(*sys.argv[1:3])

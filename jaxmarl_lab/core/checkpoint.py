@@ -15,7 +15,15 @@ tests/test_crash_resume.py). So old checkpoints are first renamed into :data:`TR
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import io
+import logging
+import os
+import re
 import shutil
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,19 +49,90 @@ def manager(directory: Path, max_to_keep: int) -> ocp.CheckpointManager:
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
     """Save ``state`` as checkpoint ``step``; a failed write (ENOSPC, a lost mount) is a
     :class:`CheckpointError` that names the intact checkpoint to resume from (the partial
-    write is a temporary directory, removed when a manager next opens the directory)."""
+    write is a temporary directory, removed when a manager next opens the directory).
+
+    On a real full disk the array writes fail inside tensorstore, which orbax raises as a
+    ``ValueError("RESOURCE_EXHAUSTED: ... [os_error_code='28']")`` after logging each
+    writer thread's traceback through absl, and its other writers' callbacks print
+    "Event loop is closed" tracebacks. What the save logs or prints is therefore held back
+    and shown only if the save succeeds or fails for another reason; a failed write is the
+    one sentence of the CheckpointError, which names the cause."""
     intact = mgr.latest_step()
+    absl_log, held_log, held_err = logging.getLogger("absl"), _Hold(), io.StringIO()
+    cause = None
+    absl_log.addFilter(held_log)
     try:
-        mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                               meta=ocp.args.JsonSave(meta)))
-    except OSError as exc:
+        with contextlib.redirect_stderr(held_err):
+            mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                   meta=ocp.args.JsonSave(meta)))
+    except (OSError, ValueError) as exc:
+        cause = _io_failure(exc)
+        if cause is None:
+            raise
+        with contextlib.redirect_stderr(held_err):
+            _drain(held_err)
+        _quiet_abandoned_writes()
         run_dir = Path(mgr.directory).parent
         kept = ("no earlier checkpoint exists" if intact is None
                 else f"the checkpoint of chunk {intact} is intact: free the space and resume "
                      f"with jaxmarl-lab train --resume {run_dir}")
         raise CheckpointError(f"could not save the checkpoint of chunk {step} in "
-                              f"{str(mgr.directory)!r} ({exc.strerror or exc}); {kept}") from exc
+                              f"{str(mgr.directory)!r} ({cause}); {kept}") from exc
+    finally:
+        absl_log.removeFilter(held_log)
+        if cause is None:  # saved, or failed for another reason: show what it said
+            sys.stderr.write(held_err.getvalue())
+            for record in held_log.records:
+                absl_log.handle(record)
     _empty_trash(Path(mgr.directory))
+
+
+def _drain(buffer: io.StringIO, quiet_s: float = 0.3, most_s: float = 5.0) -> None:
+    """Wait (stderr held in ``buffer``) until the writers still in flight after a failed
+    save have reported: nothing new for ``quiet_s``, or ``most_s`` at most."""
+    end, size = time.monotonic() + most_s, -1
+    while size != buffer.tell() and time.monotonic() < end:
+        size = buffer.tell()
+        gc.collect()  # finished futures may report when they are collected
+        time.sleep(quiet_s)
+
+
+def _quiet_abandoned_writes() -> None:
+    """The writes orbax abandoned when the save failed are futures whose error nobody reads;
+    when they are collected (at exit, often) asyncio logs "Future exception was never
+    retrieved" with a traceback. Drop those records for write failures (once installed,
+    for the rest of the process); anything else asyncio logs is shown."""
+    log = logging.getLogger("asyncio")
+    if not any(isinstance(f, _AbandonedWrite) for f in log.filters):
+        log.addFilter(_AbandonedWrite())
+
+
+class _AbandonedWrite(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        return not ("never retrieved" in record.getMessage() and exc is not None
+                    and _io_failure(exc) is not None)
+
+
+class _Hold(logging.Filter):
+    """Keeps the records of a logger instead of emitting them."""
+
+    def __init__(self):
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        self.records.append(record)
+        return False
+
+
+def _io_failure(exc: Exception) -> str | None:
+    """The cause of a failed write (``"No space left on device"``), or None when ``exc`` is
+    not one: an OSError, or tensorstore's error text carrying an ``os_error_code``."""
+    if isinstance(exc, OSError):
+        return exc.strerror or str(exc)
+    code = re.search(r"os_error_code='?(\d+)", str(exc))
+    return os.strerror(int(code.group(1))) if code else None
 
 
 def _empty_trash(directory: Path) -> None:
