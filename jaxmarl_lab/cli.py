@@ -9,7 +9,8 @@
     jaxmarl-lab render ENV --out DIR [--seed S] [--steps N] [--episodes E] [key=value ...]
 
 Bad input (config, overrides, paths) prints one ``error:`` line and exits 2 without a
-traceback, before anything is written. A run stopped by a non-finite value exits 3.
+traceback, before anything is written. A run stopped by a non-finite value exits 3; one
+stopped by a failed write (a full disk, a lost mount) exits 4, also with one line.
 """
 
 from __future__ import annotations
@@ -195,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 4
+    except OSError as exc:  # a full disk or a lost mount outside a checkpoint save
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"error: {exc.strerror or exc}{where}; a run stopped by this resumes from its "
+              "last checkpoint with jaxmarl-lab train --resume RUN_DIR", file=sys.stderr)
         return 4
     except KeyboardInterrupt:
         print("interrupted: resume with jaxmarl-lab train --resume RUN_DIR", file=sys.stderr)

@@ -146,6 +146,44 @@ def test_a_full_disk_is_a_clear_error_and_the_last_checkpoint_stays(tmp_path, mo
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_failed_metrics_write_is_one_sentence_exit_4(tmp_path, monkeypatch, capsys):
+    """ENOSPC outside a checkpoint save, from the kernel: ``metrics.jsonl`` opened on
+    /dev/full (every write to it fails with ENOSPC). One line naming the cause, the file
+    and how to resume, exit 4, no traceback; checkpoint 1 stays, and a resume with a
+    writable file finishes."""
+    import builtins
+
+    from jaxmarl_lab.cli import main
+    from jaxmarl_lab.core import runner
+
+    overrides = ["learner.n_episodes=6", "learner.steps_per_chunk=200", "run.num_runs=2",
+                 "run.checkpoint_every=1", "run.progress=false", f"run.out_dir={tmp_path}",
+                 "run.name=full"]
+    config = ROOT + "/configs/gridworld_cq_lambda.yaml"
+    assert main(["train", config, *overrides, "run.max_chunks=1", "--quiet"]) == 0
+    run_dir = tmp_path / "gridworld_cq_lambda" / "full"
+    lines = (run_dir / "metrics.jsonl").read_text()
+
+    def full(path, mode="r", *args, **kwargs):
+        if Path(path).name == "metrics.jsonl":
+            path = "/dev/full"
+        return builtins.open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(runner, "open", full, raising=False)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"]) == 4
+    err = capsys.readouterr().err
+    assert err.startswith("error: No space left on device") and \
+        str(run_dir / "metrics.jsonl") in err and "train --resume" in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert checkpoints_readable(run_dir) == 1
+    assert (run_dir / "metrics.jsonl").read_text() == lines
+    monkeypatch.undo()
+    assert main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"]) == 0
+    assert json.loads((run_dir / "summary.json").read_text())["finished"]
+
+
 def _fill_a_small_filesystem(mount: str, out: str) -> None:
     """Run by the test below inside ``unshare -rm`` (a mount namespace of its own, so the
     tmpfs is seen by this process and its children alone and vanishes with them): train one

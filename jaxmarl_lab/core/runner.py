@@ -9,6 +9,7 @@ uninterrupted run computes."""
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
@@ -374,8 +375,15 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                     line = {"chunk": chunks_done, "env_steps": step,
                             "wall_time": round(time.perf_counter() - start_time, 4),
                             "runs": metric_rows(metrics, run_ids)}
-                    metrics_file.write(json.dumps(line) + "\n")
-                    metrics_file.flush()
+                    try:
+                        metrics_file.write(json.dumps(line) + "\n")
+                        metrics_file.flush()
+                    except OSError as exc:  # a full disk: say which file
+                        failed, metrics_file = metrics_file, None
+                        with contextlib.suppress(OSError):  # closes; the flush fails again
+                            failed.close()
+                        raise OSError(exc.errno, exc.strerror,
+                                      str(run_dir / "metrics.jsonl")) from exc
                 if writer is not None:
                     live = np.array([r is not None for r in run_ids])
                     for name, value in metrics.items():
