@@ -12,6 +12,7 @@ Not here: a sweep axis on an unknown key (there is no sweep command yet, issue 6
 import contextlib
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -101,7 +102,10 @@ CASES = [
     ("train --resume A_FILE", ["'A_FILE'", "is not a run"]),
     ("evaluate A_DIR", ["'A_DIR'", "is not a run"]),
     ("train --resume NO_CKPT", ["'NO_CKPT'", "is not a run", "no finished checkpoint"]),
-    ("train --resume RUN learner.gamma=0.5", ["'learner.gamma=0.5'", "only run.* keys"]),
+    ("train --resume RUN learner.gamma=0.5", ["'learner.gamma=0.5'", "hyper.gamma",
+                                               "only run.* keys"]),
+    ("train --resume RUN learner.n_episodes=9", ["'learner.n_episodes=9'", "shape",
+                                                 "only run.* keys"]),
     ("train --resume RUN run.num_runs=3", ["'run.num_runs=3'", "not allowed when resuming"]),
     ("train --resume RUN run.checkpoint_every=0", ["run.checkpoint_every", "0"]),
     ("train", ["train needs a CONFIG file or --resume RUN_DIR"]),
@@ -114,8 +118,19 @@ CASES = [
 ]
 
 
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """A real run directory with one checkpoint (a resume refusal may read it: whether an
+    override's value is one the checkpointed state holds)."""
+    out = tmp_path_factory.mktemp("trained")
+    assert main(["train", str(CONFIGS / "gridworld_cq_lambda.yaml"), "learner.n_episodes=4",
+                 "learner.steps_per_chunk=100", "run.num_runs=2", "run.max_chunks=1",
+                 f"run.out_dir={out}", "run.name=r", "--quiet"]) == 0
+    return out / "gridworld_cq_lambda" / "r"
+
+
 @pytest.fixture
-def workdir(tmp_path, monkeypatch):
+def workdir(tmp_path, monkeypatch, trained_run):
     """An empty working directory with the fixture files the cases name; yields it and the
     path of each token that is not a file in it."""
     monkeypatch.chdir(tmp_path)
@@ -133,10 +148,10 @@ def workdir(tmp_path, monkeypatch):
     Path("A_DIR").mkdir()
     Path("gridworld_cq_lambda", "TAKEN").mkdir(parents=True)
     # a run directory as train writes it, and one whose training stopped before a checkpoint
-    resolved = yaml.safe_dump(load_config("GRID").data, sort_keys=False)
-    for run, step in (("RUN", "5"), ("NO_CKPT", "5.orbax-checkpoint-tmp-1")):
-        Path(run, "checkpoints", step).mkdir(parents=True)
-        Path(run, "config.yaml").write_text(resolved)
+    shutil.copytree(trained_run, "RUN")
+    Path("NO_CKPT", "checkpoints", "5.orbax-checkpoint-tmp-1").mkdir(parents=True)
+    Path("NO_CKPT", "config.yaml").write_text(
+        yaml.safe_dump(load_config("GRID").data, sort_keys=False))
     # a file nobody but root may read, in a directory anyone may enter (pytest's tmp_path is
     # private to its owner, which would make the case one of an unreachable file)
     with tempfile.TemporaryDirectory() as shared:

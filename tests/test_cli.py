@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from jaxmarl_lab.cli import main
@@ -68,13 +69,45 @@ def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):
 
 
 def test_resume_refuses_keys_that_change_what_was_trained(tmp_path, capsys):
+    """Refused: keys that change the checkpointed state's shapes (learner.n_episodes sizes
+    the episode records), keys whose value the state holds and training never changes
+    (learner.gamma: the restore would undo it), the runs. Allowed, taking effect and
+    recorded in resumes.jsonl: an option rebuilt from the config (learner.exploration)."""
+    import shutil
+
+    from jaxmarl_lab.core import checkpoint
+    from jaxmarl_lab.core.runner import init_states, load_run_config
+
     assert main(["train", CONFIG, *TINY, "run.max_chunks=1", f"run.out_dir={tmp_path}",
                  "run.name=r", "--quiet"]) == 0
-    run = str(tmp_path / "gridworld_cq_lambda" / "r")
+    run = tmp_path / "gridworld_cq_lambda" / "r"
     capsys.readouterr()
-    for override in ("learner.gamma=0.5", "env.num_agents=3", "run.num_runs=5",
-                     "run.seed=7"):
-        assert main(["train", "--resume", run, override, "--quiet"]) == 2, override
+    for override, says in (("learner.gamma=0.5", "held in the checkpointed TrainState "
+                            "('hyper.gamma', unchanged by training)"),
+                           ("learner.n_episodes=9", "changes the shape of the checkpointed "
+                            "TrainState ('lengths' int32[2, 2, 4] -> int32[2, 2, 9])"),
+                           ("run.num_runs=5", "sets the runs"), ("run.seed=7", "sets the runs")):
+        assert main(["train", "--resume", str(run), override, "--quiet"]) == 2, override
         err = capsys.readouterr().err.strip()
-        assert "is not allowed when resuming" in err and len(err.splitlines()) == 1
-    assert main(["train", "--resume", run, "run.max_chunks=2", "--quiet"]) == 0
+        assert f"override '{override}' is not allowed when resuming" in err, err
+        assert says in err and len(err.splitlines()) == 1, err
+    assert not (run / "resumes.jsonl").exists()
+    shutil.copytree(run, tmp_path / "changed")
+    assert main(["train", "--resume", str(run), "run.max_chunks=2", "--quiet"]) == 0
+    assert main(["train", "--resume", str(tmp_path / "changed"), "run.max_chunks=2",
+                 "learner.exploration=epsilon_greedy", "--quiet"]) == 0
+    record = [json.loads(x) for x in (tmp_path / "changed" / "resumes.jsonl").open()]
+    assert record == [{"chunk": 1, "changed": {"learner.exploration": ["softmax",
+                                                                       "epsilon_greedy"],
+                                               "run.max_chunks": [1, 2]}}]
+    cfg = load_run_config(tmp_path / "changed")
+    assert cfg.data["learner"]["exploration"] == "epsilon_greedy"
+
+    def q(run_dir):
+        c = load_run_config(run_dir)
+        state, meta = checkpoint.restore(checkpoint.manager(run_dir / "checkpoints", 5),
+                                         init_states(c))
+        assert meta["chunk"] == 2
+        return np.asarray(state.q)
+
+    assert not np.array_equal(q(run), q(tmp_path / "changed")), "the override had no effect"

@@ -298,16 +298,79 @@ def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
             raise ConfigError(
                 f"override {item!r} is not allowed when resuming: it sets the runs the "
                 "checkpoint holds")
-        if keys[0] != "run":
-            raise ConfigError(
-                f"override {item!r} is not allowed when resuming: only run.* keys can change, "
-                "the rest would change what was trained"
-            )
     cfg = Resolved(apply_overrides(old, parsed))
     diffs = shape_keys_differ(old, cfg.data)
     if diffs:
-        raise ConfigError(f"resumed config differs from the checkpointed one in {diffs}")
+        _check_same_state(run_dir, Resolved(old), cfg, [o for o, (k, _) in zip(overrides, parsed)
+                                               if k[0] != "run"])
     return cfg
+
+
+def _record_resume(run_dir: Path, chunk: int, old: dict, new: dict) -> None:
+    """Append to ``resumes.jsonl`` the keys a resume changed, ``{"chunk": c, "changed":
+    {"learner.steps_per_chunk": [old, new], ...}}`` (nothing when none changed); config.yaml
+    holds the config in force now, this file the history."""
+    changed = {}
+
+    def walk(a, b, path):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                walk(a.get(k), b.get(k), [*path, k])
+        elif a != b:
+            changed[".".join(path)] = [a, b]
+
+    walk(old, new, [])
+    if changed:
+        with open(run_dir / "resumes.jsonl", "a") as f:
+            f.write(json.dumps({"chunk": chunk, "changed": changed}) + "\n")
+
+
+def _check_same_state(run_dir: Path, old: Resolved, new: Resolved, items: list[str]) -> None:
+    """Refuse overrides ``items`` (outside run.*) of a resume that the checkpoint could not
+    honour. Shapes: the fresh TrainStates of ``old`` and ``new`` must have the same leaves,
+    shapes and dtypes, else the checkpoint does not restore (``learner.n_episodes`` sizes
+    the episode records). Values: a leaf whose fresh value differs and that the checkpoint
+    still holds at the old fresh value is one training does not change, set from the config
+    (``learner.gamma`` in ``hyper``); the restore would undo the override, so it is refused.
+    What passes changes only the options rebuilt from the config on restore, or leaves that
+    training has moved on from, and takes effect from the resumed chunk on."""
+    said = ", ".join(repr(i) for i in items)
+    allowed = "only run.* keys and options that leave the saved state as it is can change"
+    fresh_old = init_states(old)
+    fresh_new = init_states(new)
+    a = jax.tree_util.tree_flatten_with_path(fresh_old)[0]
+    b = jax.tree_util.tree_flatten_with_path(fresh_new)[0]
+    names_a = [jax.tree_util.keystr(p).strip("[]'.") for p, _ in a]
+    names_b = [jax.tree_util.keystr(p).strip("[]'.") for p, _ in b]
+    if names_a != names_b:
+        changed = sorted(set(names_a) ^ set(names_b))[0]
+        raise ConfigError(f"override {said} is not allowed when resuming: it changes what the "
+                          f"checkpointed TrainState holds ('{changed}'); {allowed}")
+    differ = []
+    for name, (_, x), (_, y) in zip(names_a, a, b):
+        if x.shape != y.shape or x.dtype != y.dtype:
+            raise ConfigError(
+                f"override {said} is not allowed when resuming: it changes the shape of the "
+                f"checkpointed TrainState ('{name}' {x.dtype}{list(x.shape)} -> "
+                f"{y.dtype}{list(y.shape)}); {allowed}")
+        if not _same(x, y):
+            differ.append(name)
+    if not differ:
+        return
+    mgr = checkpoint.manager(run_dir / "checkpoints", old.run.max_to_keep)
+    saved, _ = checkpoint.restore(mgr, fresh_old)
+    held = {n: x for n, (_, x) in zip(names_a, a) if n in differ}
+    for name, (_, s) in zip(names_a, jax.tree_util.tree_flatten_with_path(saved)[0]):
+        if name in held and _same(held[name], s):
+            raise ConfigError(
+                f"override {said} is not allowed when resuming: its value is held in the "
+                f"checkpointed TrainState ('{name}', unchanged by training), which the resume "
+                f"restores, so it could not take effect; {allowed}")
+
+
+def _same(x, y) -> bool:
+    x, y = np.asarray(x), np.asarray(y)
+    return np.array_equal(x, y, equal_nan=x.dtype.kind in "fc")
 
 
 def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
@@ -339,6 +402,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
             state, meta = checkpoint.restore(manager, state)
             chunks_done = meta["chunk"]
             _truncate_metrics(run_dir / "metrics.jsonl", chunks_done)
+            _record_resume(run_dir, chunks_done, meta["config"], cfg.data)
         (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.data, sort_keys=False))
         metrics_file = open(run_dir / "metrics.jsonl", "a")
         if cfg.run.tensorboard:
