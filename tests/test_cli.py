@@ -1,9 +1,11 @@
-"""The command line: exit codes, one-line errors, and a smoke run of every subcommand."""
+"""The command line: a smoke run of every subcommand, resume refusals, and no directory left
+by a failed start. Bad input (one sentence, exit 2, nothing written): test_bad_input.py."""
 
 import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from jaxmarl_lab.cli import main
@@ -12,38 +14,6 @@ from conftest import ROOT
 CONFIG = f"{ROOT}/configs/gridworld_cq_lambda.yaml"
 TINY = ["learner.n_episodes=4", "learner.steps_per_chunk=200", "run.num_runs=2",
         "run.checkpoint_every=1"]
-
-
-@pytest.mark.parametrize("argv, words", [
-    (["train", "CONFIG", "env.id=gridwrld"], "unknown env id 'gridwrld'; did you mean"),
-    (["train", "CONFIG", "learner.id=cq_lamda"], "unknown learner id 'cq_lamda'"),
-    (["train", "CONFIG", "learner.n_episodes=-5"], "learner.n_episodes = -5 is not allowed"),
-    (["train", "CONFIG", "learner.lambda=1.5"], "learner.lambda = 1.5 is not allowed"),
-    (["train", "CONFIG", "learner.gama=0.9"], "unknown key 'learner.gama'; did you mean"),
-    (["train", "CONFIG", "runs.num_runs=2"], "unknown key 'runs'; did you mean 'run'"),
-    (["train", "CONFIG", "env.num_agents=two"], "env.num_agents = 'two' is not allowed"),
-    (["train", "CONFIG", "learner.alpha0=0"], "learner.alpha0 = 0 is not allowed"),
-    (["train", "MALFORMED"], "is not valid YAML"),
-    (["train", "missing.yaml"], "does not exist"),
-    (["train", "--resume", "NOT_A_RUN"], "is not a run"),
-    (["evaluate", "NOT_A_RUN"], "is not a run"),
-    (["reproduce", "cq-lambda-gridwrld"], "did you mean 'cq-lambda-gridworld'"),
-    (["reproduce", "cq-lambda-gridworld", "--runs", "0"], "must be at least 1"),
-    (["frobnicate"], "invalid choice"),
-    (["train", "BINARY"], "is not UTF-8 text"),
-])
-def test_bad_input_one_line_exit_2_nothing_written(argv, words, tmp_path, capsys, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    (tmp_path / "MALFORMED").write_text("env: {id: gridworld\nlearner: [")
-    (tmp_path / "NOT_A_RUN").mkdir()
-    (tmp_path / "BINARY").write_bytes(b"\xff\xfe\x00bad")
-    argv = [CONFIG if a == "CONFIG" else a for a in argv]
-    assert main(argv + ([f"run.out_dir={tmp_path}/runs"] if argv[0] == "train" and
-                        "--resume" not in argv else [])) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("error: ") and words in err, err
-    assert err.count("\n") == 1 and "Traceback" not in err
-    assert not (tmp_path / "runs").exists()
 
 
 def test_train_resume_evaluate_smoke(tmp_path, capsys):
@@ -86,12 +56,6 @@ def test_list_and_module_entry_point():
     assert "configs/gridworld_cq_lambda.yaml" in proc.stdout
 
 
-def test_out_dir_that_is_a_file_is_refused(tmp_path, capsys):
-    (tmp_path / "afile").write_text("x")
-    assert main(["train", CONFIG, f"run.out_dir={tmp_path}/afile"]) == 2
-    assert "run.out_dir" in capsys.readouterr().err
-
-
 def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):
     import jaxmarl_lab.core.runner as runner
 
@@ -105,13 +69,45 @@ def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):
 
 
 def test_resume_refuses_keys_that_change_what_was_trained(tmp_path, capsys):
+    """Refused: keys that change the checkpointed state's shapes (learner.n_episodes sizes
+    the episode records), keys whose value the state holds and training never changes
+    (learner.gamma: the restore would undo it), the runs. Allowed, taking effect and
+    recorded in resumes.jsonl: an option rebuilt from the config (learner.exploration)."""
+    import shutil
+
+    from jaxmarl_lab.core import checkpoint
+    from jaxmarl_lab.core.runner import init_states, load_run_config
+
     assert main(["train", CONFIG, *TINY, "run.max_chunks=1", f"run.out_dir={tmp_path}",
                  "run.name=r", "--quiet"]) == 0
-    run = str(tmp_path / "gridworld_cq_lambda" / "r")
+    run = tmp_path / "gridworld_cq_lambda" / "r"
     capsys.readouterr()
-    for override in ("learner.gamma=0.5", "env.num_agents=3", "run.num_runs=5",
-                     "run.seed=7"):
-        assert main(["train", "--resume", run, override, "--quiet"]) == 2, override
+    for override, says in (("learner.gamma=0.5", "held in the checkpointed TrainState "
+                            "('hyper.gamma', unchanged by training)"),
+                           ("learner.n_episodes=9", "changes the shape of the checkpointed "
+                            "TrainState ('lengths' int32[2, 2, 4] -> int32[2, 2, 9])"),
+                           ("run.num_runs=5", "sets the runs"), ("run.seed=7", "sets the runs")):
+        assert main(["train", "--resume", str(run), override, "--quiet"]) == 2, override
         err = capsys.readouterr().err.strip()
-        assert "is not allowed when resuming" in err and len(err.splitlines()) == 1
-    assert main(["train", "--resume", run, "run.max_chunks=2", "--quiet"]) == 0
+        assert f"override '{override}' is not allowed when resuming" in err, err
+        assert says in err and len(err.splitlines()) == 1, err
+    assert not (run / "resumes.jsonl").exists()
+    shutil.copytree(run, tmp_path / "changed")
+    assert main(["train", "--resume", str(run), "run.max_chunks=2", "--quiet"]) == 0
+    assert main(["train", "--resume", str(tmp_path / "changed"), "run.max_chunks=2",
+                 "learner.exploration=epsilon_greedy", "--quiet"]) == 0
+    record = [json.loads(x) for x in (tmp_path / "changed" / "resumes.jsonl").open()]
+    assert record == [{"chunk": 1, "changed": {"learner.exploration": ["softmax",
+                                                                       "epsilon_greedy"],
+                                               "run.max_chunks": [1, 2]}}]
+    cfg = load_run_config(tmp_path / "changed")
+    assert cfg.data["learner"]["exploration"] == "epsilon_greedy"
+
+    def q(run_dir):
+        c = load_run_config(run_dir)
+        state, meta = checkpoint.restore(checkpoint.manager(run_dir / "checkpoints", 5),
+                                         init_states(c))
+        assert meta["chunk"] == 2
+        return np.asarray(state.q)
+
+    assert not np.array_equal(q(run), q(tmp_path / "changed")), "the override had no effect"

@@ -9,6 +9,7 @@ uninterrupted run computes."""
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import functools
 import json
@@ -25,8 +26,8 @@ import numpy as np
 import yaml
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import (Resolved, apply_overrides, parse_overrides, read_yaml,
-                                     shape_keys_differ)
+from jaxmarl_lab.core.config import (Resolved, apply_overrides, check_out_dir, parse_overrides,
+                                     read_yaml, shape_keys_differ)
 from jaxmarl_lab.core.devices import place_runs
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
 from jaxmarl_lab.core.learner import compiled_chunk, compiled_progress
@@ -227,6 +228,18 @@ class RunBatch:
 CPU_GROUP_BYTES = 1 << 20
 
 
+def check_group_size(cfg: Resolved) -> None:
+    """An explicit ``run.group_size`` must split evenly over the devices: a group the devices
+    do not divide would run on one of them (:func:`place_runs`), a silent slowdown of up to
+    the device count, so it is refused before anything is built or written."""
+    size, devices = cfg.run.group_size, jax.device_count()
+    if size is not None and devices > 1 and size % devices:
+        raise ConfigError(
+            f"run.group_size = {size} is not allowed: each group's runs are split evenly over "
+            f"the {devices} devices, so it must be a multiple of {devices} (or unset, and "
+            "the runner picks one)")
+
+
 def group_size(cfg: Resolved, state) -> int:
     """Runs per compiled call: ``run.group_size``; on a GPU all runs; on a CPU as many runs
     per device as fit in :data:`CPU_GROUP_BYTES` (a power of two). A run's size is what its
@@ -246,9 +259,7 @@ def group_size(cfg: Resolved, state) -> int:
 
 def new_run_dir(cfg: Resolved) -> Path:
     """``out_dir/experiment/name``; a default (timestamp) name gets a suffix if taken."""
-    root = Path(cfg.run.out_dir)
-    if root.exists() and not root.is_dir():
-        raise ConfigError(f"run.out_dir = {str(root)!r} is not allowed: it is a file")
+    root = check_out_dir("run.out_dir", cfg.run.out_dir)
     if cfg.run.name is not None:
         run_dir = root / cfg.experiment / cfg.run.name
         if run_dir.exists():
@@ -286,23 +297,93 @@ def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run: it needs config.yaml and checkpoints/"
         )
+    # orbax names a finished checkpoint by its step; a save cut short is a *-tmp-* directory
+    if not any(p.name.isdigit() for p in (run_dir / "checkpoints").iterdir()):
+        raise ConfigError(
+            f"run directory {str(run_dir)!r} is not a run that can be resumed: it has no "
+            "finished checkpoint in checkpoints/ (it stopped before its first save); train "
+            "it again")
     old = read_yaml(path)
-    parsed = parse_overrides(list(overrides))
-    for keys, _ in parsed:
+    overrides = list(overrides)
+    parsed = parse_overrides(overrides)
+    for item, (keys, _) in zip(overrides, parsed):
         if keys[:2] in (["run", "num_runs"], ["run", "seed"]):
             raise ConfigError(
-                f"override {'.'.join(keys)!r} is not allowed when resuming: it sets the runs "
-                "the checkpoint holds")
-        if keys[0] != "run":
-            raise ConfigError(
-                f"override {'.'.join(keys)!r} is not allowed when resuming: only run.* keys "
-                "can change, the rest would change what was trained"
-            )
+                f"override {item!r} is not allowed when resuming: it sets the runs the "
+                "checkpoint holds")
     cfg = Resolved(apply_overrides(old, parsed))
     diffs = shape_keys_differ(old, cfg.data)
     if diffs:
-        raise ConfigError(f"resumed config differs from the checkpointed one in {diffs}")
+        _check_same_state(run_dir, Resolved(old), cfg, [o for o, (k, _) in zip(overrides, parsed)
+                                               if k[0] != "run"])
     return cfg
+
+
+def _record_resume(run_dir: Path, chunk: int, old: dict, new: dict) -> None:
+    """Append to ``resumes.jsonl`` the keys a resume changed, ``{"chunk": c, "changed":
+    {"learner.steps_per_chunk": [old, new], ...}}`` (nothing when none changed); config.yaml
+    holds the config in force now, this file the history."""
+    changed = {}
+
+    def walk(a, b, path):
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                walk(a.get(k), b.get(k), [*path, k])
+        elif a != b:
+            changed[".".join(path)] = [a, b]
+
+    walk(old, new, [])
+    if changed:
+        with open(run_dir / "resumes.jsonl", "a") as f:
+            f.write(json.dumps({"chunk": chunk, "changed": changed}) + "\n")
+
+
+def _check_same_state(run_dir: Path, old: Resolved, new: Resolved, items: list[str]) -> None:
+    """Refuse overrides ``items`` (outside run.*) of a resume that the checkpoint could not
+    honour. Shapes: the fresh TrainStates of ``old`` and ``new`` must have the same leaves,
+    shapes and dtypes, else the checkpoint does not restore (``learner.n_episodes`` sizes
+    the episode records). Values: a leaf whose fresh value differs and that the checkpoint
+    still holds at the old fresh value is one training does not change, set from the config
+    (``learner.gamma`` in ``hyper``); the restore would undo the override, so it is refused.
+    What passes changes only the options rebuilt from the config on restore, or leaves that
+    training has moved on from, and takes effect from the resumed chunk on."""
+    said = ", ".join(repr(i) for i in items)
+    allowed = "only run.* keys and options that leave the saved state as it is can change"
+    fresh_old = init_states(old)
+    fresh_new = init_states(new)
+    a = jax.tree_util.tree_flatten_with_path(fresh_old)[0]
+    b = jax.tree_util.tree_flatten_with_path(fresh_new)[0]
+    names_a = [jax.tree_util.keystr(p).strip("[]'.") for p, _ in a]
+    names_b = [jax.tree_util.keystr(p).strip("[]'.") for p, _ in b]
+    if names_a != names_b:
+        changed = sorted(set(names_a) ^ set(names_b))[0]
+        raise ConfigError(f"override {said} is not allowed when resuming: it changes what the "
+                          f"checkpointed TrainState holds ('{changed}'); {allowed}")
+    differ = []
+    for name, (_, x), (_, y) in zip(names_a, a, b):
+        if x.shape != y.shape or x.dtype != y.dtype:
+            raise ConfigError(
+                f"override {said} is not allowed when resuming: it changes the shape of the "
+                f"checkpointed TrainState ('{name}' {x.dtype}{list(x.shape)} -> "
+                f"{y.dtype}{list(y.shape)}); {allowed}")
+        if not _same(x, y):
+            differ.append(name)
+    if not differ:
+        return
+    mgr = checkpoint.manager(run_dir / "checkpoints", old.run.max_to_keep)
+    saved, _ = checkpoint.restore(mgr, fresh_old)
+    held = {n: x for n, (_, x) in zip(names_a, a) if n in differ}
+    for name, (_, s) in zip(names_a, jax.tree_util.tree_flatten_with_path(saved)[0]):
+        if name in held and _same(held[name], s):
+            raise ConfigError(
+                f"override {said} is not allowed when resuming: its value is held in the "
+                f"checkpointed TrainState ('{name}', unchanged by training), which the resume "
+                f"restores, so it could not take effect; {allowed}")
+
+
+def _same(x, y) -> bool:
+    x, y = np.asarray(x), np.asarray(y)
+    return np.array_equal(x, y, equal_nan=x.dtype.kind in "fc")
 
 
 def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
@@ -312,6 +393,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     With ``run_dir=None`` nothing is written (used by reproductions and benchmarks);
     ``hyper`` and ``env_params`` give each run its own traced values (see
     :func:`init_states`)."""
+    check_group_size(cfg)
     learner = cfg.learner_spec.learner
     state = init_states(cfg, hyper=hyper, env_params=env_params)
     chunk_fn = compiled_chunk(learner)
@@ -333,6 +415,7 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
             state, meta = checkpoint.restore(manager, state)
             chunks_done = meta["chunk"]
             _truncate_metrics(run_dir / "metrics.jsonl", chunks_done)
+            _record_resume(run_dir, chunks_done, meta["config"], cfg.data)
         (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.data, sort_keys=False))
         metrics_file = open(run_dir / "metrics.jsonl", "a")
         if cfg.run.tensorboard:
@@ -370,8 +453,15 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                     line = {"chunk": chunks_done, "env_steps": step,
                             "wall_time": round(time.perf_counter() - start_time, 4),
                             "runs": metric_rows(metrics, run_ids)}
-                    metrics_file.write(json.dumps(line) + "\n")
-                    metrics_file.flush()
+                    try:
+                        metrics_file.write(json.dumps(line) + "\n")
+                        metrics_file.flush()
+                    except OSError as exc:  # a full disk: say which file
+                        failed, metrics_file = metrics_file, None
+                        with contextlib.suppress(OSError):  # closes; the flush fails again
+                            failed.close()
+                        raise OSError(exc.errno, exc.strerror,
+                                      str(run_dir / "metrics.jsonl")) from exc
                 if writer is not None:
                     live = np.array([r is not None for r in run_ids])
                     for name, value in metrics.items():
