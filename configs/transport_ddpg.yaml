@@ -20,7 +20,7 @@ learner:
   id: ddpg
   num_envs: 8
   steps_per_chunk: 500
-  n_episodes: 400
+  n_episodes: 600
   gamma: 0.99985
   learning_rate: 3.0e-4
   buffer_size: 200000

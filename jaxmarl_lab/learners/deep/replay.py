@@ -3,8 +3,9 @@
 Why not ``brax.training.replay_buffers.UniformSamplingQueue``: once full, its ``insert``
 rolls the whole data array to make room (``jnp.roll`` of ``capacity x item`` floats), so a
 1e6-transition buffer copies ~260 MB per env step; its Python-side size bookkeeping
-(``check_can_insert``) also cannot run inside a jitted scan. Measured in
-``tests/test_deep_replay.py::test_ring_insert_is_cheaper_than_brax_roll``. This ring writes
+(``check_can_insert``) also cannot run inside a jitted scan. Measured by
+``scripts/bench_replay.py`` (docs/deep_learners.md): 100-400x slower per insert at
+capacities 1e4-1e6. This ring writes
 only the new items (a scatter at ``position + offset mod capacity``) and keeps ``size`` and
 ``position`` as traced counters.
 
