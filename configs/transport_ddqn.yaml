@@ -3,10 +3,11 @@
 # period (0.1 s, episodes of at most 4500 steps), its network (31 -> 64 -> 128 -> 9), gamma,
 # buffer, batch and target schedule. Three changes for a 2-core CPU budget, measured in
 # docs/deep_learners.md: 8 episodes side by side feed the one buffer (thesis: 1), Adam at
-# 3e-4 (1e-4) and epsilon falling 4e-6 per step (1e-6). The best model is chosen over
-# windows of 40 training episodes, not 10: with 10, a DDQN run kept a model from a lucky
-# window of a degrading phase (90.6% greedy). For the thesis exactly:
-#   learner.num_envs=1 learner.learning_rate=1e-4 learner.epsilon_decay=1e-6 learner.save_every=10
+# 3e-4 (1e-4) and epsilon falling 4e-6 per step (1e-6). The best model is the one that
+# does best in 8 greedy episodes after a chunk (select_by: greedy), not the one of the best
+# 10-episode training window (with that, runs kept models of 46-91% greedy success).
+# For the thesis exactly: learner.num_envs=1 learner.learning_rate=1e-4
+#   learner.epsilon_decay=1e-6 learner.select_by=training
 experiment: transport_ddqn
 env:
   id: transport
@@ -19,7 +20,7 @@ learner:
   num_envs: 8
   steps_per_chunk: 2000
   n_episodes: 1000
-  save_every: 40
+  select_by: greedy
   learning_rate: 3.0e-4
   epsilon_decay: 4.0e-6
 run:

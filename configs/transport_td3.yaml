@@ -25,6 +25,7 @@ learner:
   learning_rate: 3.0e-4
   buffer_size: 200000
   target_update: soft
+  select_by: greedy       # the best of 8 greedy episodes after each chunk
 run:
   num_runs: 1
   checkpoint_every: 5

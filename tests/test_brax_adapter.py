@@ -285,7 +285,8 @@ def test_both_configs_load():
 
 
 # Each of these two compiles a brax training program (PPO: 2-3 minutes on the loaded 2-core
-# CPU, SAC about as long), so they are slow: pytest -m slow tests/test_brax_adapter.py
+# CPU, SAC about as long), so they are marked slow; the README test command runs them
+# after the default suite: pytest -m slow tests/test_brax_adapter.py
 
 
 @pytest.fixture(scope="module")

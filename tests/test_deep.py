@@ -248,3 +248,26 @@ def test_a_tabular_run_refuses_env_overrides_that_change_its_team(tiny_cfg, tmp_
 
     train(tiny_cfg, tmp_path / "grid", quiet=True)
     assert main(["evaluate", str(tmp_path / "grid"), "num_agents=3"]) == 2
+
+
+def test_greedy_selection_keeps_the_network_that_scored_best_on_fixed_episodes(tmp_path):
+    cfg = small_config("dqn", tmp_path, env={"max_steps": 30},
+                       learner={"n_episodes": 12, "steps_per_chunk": 15, "select_by": "greedy",
+                                "eval_episodes": 3})
+    learner = cfg.learner_spec.learner
+    result = train(cfg, tmp_path / "greedy", quiet=True)
+    state = jax.tree.map(lambda x: x[0], result.state)  # run 0
+    rescored = learner.greedy_score(state.replace(params=state.best_params))  # dqn: acting
+    # the kept network scores what it scored when it was kept (fixed episodes, greedy)
+    np.testing.assert_allclose(rescored, state.best_score, atol=1e-6)
+    # and at least what the last network scores (it was compared after the last chunk)
+    assert learner.greedy_score(state) <= state.best_score + 1e-7
+    assert 0 <= float(state.best_score) <= 1.001 and int(state.best_episode) > 0
+
+
+def test_greedy_selection_needs_a_time_limit(tmp_path):
+    cfg = Resolved({"experiment": "x", "env": {"id": "predator_flocking"},
+                    "learner": {"id": "dqn", "select_by": "greedy", "n_episodes": 2},
+                    "run": {"num_runs": 1, "progress": False, "out_dir": str(tmp_path)}})
+    with pytest.raises(ConfigError, match="select_by"):
+        init_states(cfg)

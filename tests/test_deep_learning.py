@@ -21,15 +21,16 @@ TASK = {"id": "transport", "num_agents": 2, "max_agents": 2, "arena_length": 5.0
         "obstacle_x": [2.0, 3.0], "gate_x": [2.0, 3.0], "dt": 0.5, "max_wheel_speed": 20.0,
         "max_steps": 200}
 #: wheel-speed change per step: a discrete action is exactly +-delta or 0 (9 actions), a
-#: continuous one anything within +-delta; DDQN seeds 0-3 reached 90/88/74/96% with 10
+#: continuous one anything within +-delta (DDQN with 10: seeds 0-3 at 90/88/74/96%)
 DELTA = {"discrete": 2.0, "continuous": 10.0}
 COMMON = {"hidden": [64, 64], "num_envs": 8, "gamma": 0.99, "buffer_size": 20000,
           "learning_rate": 1e-3, "batch_size": 100, "learning_starts": 1000,
-          "steps_per_chunk": 200}
+          "steps_per_chunk": 200, "select_by": "greedy"}
+# (select_by: the best model by 8 greedy episodes after each chunk; by 10-episode training
+# windows seed 0 of DQN kept a 68% model)
 SETTINGS = {
-    # the best of 40-episode training windows: with 10, seed 0 of DQN kept a 68% model
-    "dqn": {"n_episodes": 300, "epsilon_decay": 1e-4, "target_every": 250, "save_every": 40},
-    "ddqn": {"n_episodes": 300, "epsilon_decay": 1e-4, "target_every": 250, "save_every": 40},
+    "dqn": {"n_episodes": 300, "epsilon_decay": 1e-4, "target_every": 250},
+    "ddqn": {"n_episodes": 300, "epsilon_decay": 1e-4, "target_every": 250},
     "ddpg": {"n_episodes": 200, "target_update": "soft"},
     "td3": {"n_episodes": 200, "target_update": "soft"},
 }

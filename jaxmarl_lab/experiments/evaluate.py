@@ -29,39 +29,16 @@ import numpy as np
 from jaxmarl_lab.core import checkpoint
 from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides
 from jaxmarl_lab.core.errors import ConfigError
+from jaxmarl_lab.core.rollout import run_episodes
 from jaxmarl_lab.core.runner import (init_states, load_run_config, read_summary, run_keys,
                                      write_summary)
 from jaxmarl_lab.metrics.stats import wilson_interval
 
 
 def rollout_greedy(learner, state, env, params, key, episodes: int, max_steps: int):
-    """Per episode and agent: success, steps, return, and whether the agent took part
-    (was active at some step), each ``[episodes, num_agents]``."""
-
-    def episode(key):
-        k_reset, k_run = jax.random.split(key)
-        obs, env_state = env.reset(k_reset, params)
-        n = env.num_agents
-        init = (obs, env_state, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.zeros(n),
-                env_state.active)
-
-        def step(carry, k):
-            obs, env_state, finished, steps, ret, took_part = carry
-            k_act, k_env = jax.random.split(k)
-            action = learner.act(state, obs, k_act)
-            obs, env_state, reward, done, info = env.step(k_env, env_state, action, params)
-            live = ~finished & env_state.active
-            ret = ret + jnp.where(live, reward, 0.0)
-            steps = steps + live
-            success = info["terminated"] & live
-            took_part = took_part | env_state.active
-            return (obs, env_state, finished | done, steps, ret, took_part), success
-
-        (_, _, _, steps, ret, took_part), success = jax.lax.scan(
-            step, init, jax.random.split(k_run, max_steps))
-        return success.any(0), steps, ret, took_part
-
-    return jax.vmap(episode)(jax.random.split(key, episodes))
+    """:func:`~jaxmarl_lab.core.rollout.run_episodes` of the learner's greedy ``act``."""
+    return run_episodes(lambda obs, k: learner.act(state, obs, k), env, params, key,
+                        episodes, max_steps)
 
 
 def eval_config(cfg: Resolved, overrides) -> Resolved:

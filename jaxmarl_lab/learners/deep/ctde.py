@@ -21,10 +21,14 @@ Choices where the thesis is silent (docs/deep_learners.md has the reasons and nu
 * Learning starts once the buffer holds ``max(batch_size, learning_starts)`` transitions.
 * The epsilon and noise schedules count env (vector) steps of the run.
 * Model selection ("weights saved every 10 episodes, the best kept by success rate",
-  Sec. 4.1): every ``save_every`` completed episodes the success rate of those episodes
-  (training episodes, with exploration) is compared with the best so far and, if at least
-  as good, the current weights become the best model. ``act`` (evaluation) uses the best
-  model; the last one stays in ``params``.
+  Sec. 4.1). ``select_by: training`` (default): every ``save_every`` completed episodes the
+  success rate of those episodes (training episodes, with exploration) is compared with
+  the best so far and, if at least as good, the current weights become the best model.
+  ``select_by: greedy``: after every chunk the current network runs ``eval_episodes``
+  greedy episodes, the same fixed scenarios for every model, and is kept if it scores at
+  least the best (:meth:`CTDE.greedy_score`); training success can be high while the greedy
+  policy is poor (an epsilon-greedy team pushes better than its greedy self early on).
+  ``act`` (evaluation) uses the best model; the last one stays in ``params``.
 * A run stops changing when it reaches ``n_episodes``: later steps of its last chunk store
   nothing and update nothing, so the result does not depend on the chunk size.
 * Discrete observations (state indices) are one-hot encoded for the network.
@@ -46,6 +50,7 @@ from pydantic import Field
 from jaxmarl_lab.core.config import Options
 from jaxmarl_lab.core.env import AutoReset
 from jaxmarl_lab.core.errors import ConfigError
+from jaxmarl_lab.core.rollout import run_episodes
 from jaxmarl_lab.core.spaces import Discrete
 from jaxmarl_lab.learners.deep import replay
 
@@ -69,6 +74,11 @@ class DeepOptions(Options):
     reward_scale: float = Field(1.0, gt=0, description="rewards are multiplied by this")
     max_grad_norm: float | None = Field(None, gt=0, description="clip gradients (None: no)")
     save_every: int = Field(10, ge=1, description="episodes per model-selection window")
+    select_by: Literal["training", "greedy"] = Field(
+        "training", description="best model by its window's training success, or by greedy "
+        "episodes of the current network after every chunk")
+    eval_episodes: int = Field(8, ge=1, description="greedy episodes per chunk (select_by: "
+                               "greedy)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +96,8 @@ class Static:
     target_update: str
     target_every: int
     save_every: int
+    select_by: str
+    eval_episodes: int
     max_grad_norm: float | None
     algo: tuple  # the learner's own static options, as (name, value) pairs
 
@@ -131,10 +143,11 @@ class DeepState:
     successes: jax.Array  # f32: completed episodes that reached the goal
     window: jax.Array  # f32[3]: episodes, successes, return sum of the open window
     last_window: jax.Array  # f32[2]: success rate and mean return of the last full window
-    best_score: jax.Array  # f32: best window success rate so far (-1: none yet)
-    best_params: Any  # the acting network of that window (what ``act`` evaluates)
+    best_score: jax.Array  # f32: best selection score so far (-1: none yet)
+    best_params: Any  # the acting network that scored it (what ``act`` evaluates)
     best_episode: jax.Array  # int32: episodes completed when it was taken
     loss: jax.Array  # f32: mean loss of the last chunk's learning steps
+    eval_key: jax.Array  # the fixed episodes of greedy selection (the same for every model)
     hyper: Hyper
     env: Any = struct.field(pytree_node=False)
     static: Static = struct.field(pytree_node=False)
@@ -241,7 +254,8 @@ class CTDE:
             buffer_size=config.buffer_size, batch_size=config.batch_size,
             learning_starts=config.learning_starts, updates_per_step=config.updates_per_step,
             target_update=config.target_update, target_every=config.target_every,
-            save_every=config.save_every, max_grad_norm=config.max_grad_norm,
+            save_every=config.save_every, select_by=config.select_by,
+            eval_episodes=config.eval_episodes, max_grad_norm=config.max_grad_norm,
             algo=tuple(sorted(self.static_options(config).items())))
 
     # -- API --------------------------------------------------------------------------
@@ -250,7 +264,11 @@ class CTDE:
         env = env if isinstance(env, AutoReset) else AutoReset(env)
         static = self.make_static(config)
         hyper = self.hyper(config) if hyper is None else hyper
-        key, k_reset, k_net = jax.random.split(key, 3)
+        if static.select_by == "greedy" and not hasattr(params, "max_steps"):
+            raise ConfigError(
+                "learner.select_by = 'greedy' is not allowed for this env: its episodes have "
+                "no time limit (max_steps) to evaluate within; use 'training'")
+        key, k_reset, k_net, k_eval = jax.random.split(key, 4)
         e, n = static.num_envs, env.num_agents
         obs, env_state = jax.vmap(env.reset, (0, None))(jax.random.split(k_reset, e), params)
         x = features(env, obs[0, 0])
@@ -267,7 +285,7 @@ class CTDE:
             successes=jnp.float32(0), window=jnp.zeros(3, jnp.float32),
             last_window=jnp.zeros(2, jnp.float32), best_score=jnp.float32(-1),
             best_params=acting, best_episode=jnp.int32(0), loss=jnp.float32(0),
-            hyper=hyper, env=env, static=static)
+            eval_key=k_eval, hyper=hyper, env=env, static=static)
 
     def finished_episodes(self, state: DeepState) -> jax.Array:
         """Episodes as the progress counts them (agent-episodes / agents for per-agent
@@ -335,7 +353,7 @@ class CTDE:
         window = state.window + jnp.stack([count / unit, success / unit, ret_sum / unit])
         full = window[0] >= static.save_every
         score = window[1] / jnp.maximum(window[0], 1)
-        better = full & (score >= state.best_score)
+        better = full & (score >= state.best_score) & (static.select_by == "training")
         episodes = state.episodes + count
         new_state = state.replace(
             key=key, step=state.step + 1, updates=updates, env_state=env_state,
@@ -352,9 +370,32 @@ class CTDE:
         learned = ready.astype(jnp.float32) * static.updates_per_step
         return new_state, {"loss_sum": losses.sum(), "learned": learned}
 
+    def greedy_score(self, state: DeepState) -> jax.Array:
+        """Greedy selection's score of the current network: its success rate over the fixed
+        ``eval_episodes`` episodes, ties broken by fewer steps (+ 1e-3 x the share of the
+        time limit left, averaged over the episodes; below one episode's worth of success)."""
+        env, params = state.env.env, state.env_params
+        acting = self.acting_params(state.params)
+        max_steps = state.env_params.max_steps
+        policy = lambda obs, k: self.greedy(env, state.static, acting, features(env, obs))  # noqa: E731
+        success, steps, _, took_part = run_episodes(policy, env, params, state.eval_key,
+                                                    state.static.eval_episodes, max_steps)
+        team_success = success.any(-1).astype(jnp.float32)
+        team_steps = jnp.where(took_part, steps, 0).max(-1)
+        return team_success.mean() + 1e-3 * ((max_steps - team_steps) / max_steps).mean()
+
     def train_chunk(self, state: DeepState):
+        start = self.finished_episodes(state)
         state, out = jax.lax.scan(lambda s, _: self.env_step(s), state, None,
                                   length=state.static.steps_per_chunk)
+        if state.static.select_by == "greedy":
+            score = self.greedy_score(state)
+            better = (start < state.static.n_episodes) & (score >= state.best_score)
+            state = state.replace(
+                best_score=jnp.where(better, score, state.best_score),
+                best_params=select(better, self.acting_params(state.params), state.best_params),
+                best_episode=jnp.where(better, self.finished_episodes(state),
+                                       state.best_episode))
         learned = out["learned"].sum()
         loss = jnp.where(learned > 0, out["loss_sum"].sum() / jnp.maximum(learned, 1),
                          state.loss)
