@@ -25,15 +25,40 @@ def configure_host_devices() -> None:
     os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
 
 
+def local_mesh():
+    """A one-axis ``Mesh`` (axis name ``"devices"``) over this process's devices."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(jax.local_devices()), ("devices",))
+
+
+def shard_along(tree, size: int, axis: int = 0):
+    """``tree`` with every leaf whose ``axis`` has length ``size`` split along that axis
+    over this process's devices (``NamedSharding``), the other leaves replicated; unchanged
+    on one device or when ``size`` does not divide evenly."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    mesh = local_mesh()
+    count = mesh.devices.size
+    if count == 1 or size % count:
+        return tree
+
+    def spec(leaf):
+        ndim = len(leaf.shape)
+        if ndim == 0 or not -ndim <= axis < ndim or leaf.shape[axis] != size:
+            return NamedSharding(mesh, PartitionSpec())
+        parts = [None] * ndim
+        parts[axis] = "devices"
+        return NamedSharding(mesh, PartitionSpec(*parts))
+
+    return jax.device_put(tree, jax.tree.map(spec, tree))
+
+
 def place_runs(tree):
     """``tree`` with its leading (run) axis split over all devices, when it divides evenly."""
     import jax
-    import numpy as np
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    devices = jax.devices()
-    size = int(jax.tree.leaves(tree)[0].shape[0])
-    if len(devices) == 1 or size % len(devices):
-        return tree
-    mesh = Mesh(np.array(devices), ("runs",))
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("runs")))
+    return shard_along(tree, int(jax.tree.leaves(tree)[0].shape[0]), 0)

@@ -31,6 +31,10 @@ class Env:
     #: "agent": each agent's episode ends and restarts on its own (independent learners in
     #: one world, as in the CQ(lambda) grid world); "team": the episode ends for all at once.
     reset_mode: ClassVar[str] = "team"
+    #: True where ``reset`` also takes a vector of keys and ``step`` a state with the batch
+    #: axes last (actions ``[num_agents, *batch]``): a faster layout than ``vmap`` for envs
+    #: whose step is pairwise arithmetic (predator_flocking)
+    batch_last: ClassVar[bool] = False
 
     @property
     def num_agents(self) -> int:

@@ -56,6 +56,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -173,6 +174,7 @@ class PredatorFlocking(Env):
     neighbour_cap: int = 14  # |N_i| in the state is capped here
     hold: str = "state"  # a robot re-decides when its "state" or only its "predator" part changes
     bump_form: str = "poly"
+    batch_last: ClassVar[bool] = True
 
     @property
     def num_agents(self) -> int:

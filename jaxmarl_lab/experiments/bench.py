@@ -1,110 +1,150 @@
-"""``jaxmarl-lab bench``: throughput numbers, compile time apart from run time.
+"""``jaxmarl-lab bench``: throughput, compile time apart from run time, peak memory.
 
-Two kinds of entry: env-only steps (:func:`bench_env_step`, agent-steps/s with random
-actions; an env's entry may time a bare kernel of its core computation in the same run and
-report the ratio; the transport env's entries at 4 and 10 robots interleave their timed
-calls with :func:`transport_bare_kernel`'s so the ratio holds on a shared machine) and
-training (:func:`bench_training`). Training entries so far: grid-world
-CQ(lambda) training (2 robots, paper 002) at 1, 64 and 1024 parallel runs as one vmapped
-call, and 1024 runs the way the runner runs them (cache-sized groups, see core/runner.py);
-bag shaking (paper 004), plain Q(lambda) and the human-robot CQ(lambda), 1024 runs in the
-runner's groups. All as learning updates per second (one update = one learner's env step and
-its Q(lambda) update). Each figure is the median of ``repeats`` timed chunks after a warm-up
-chunk that also measures the compile, with the spread (min-max) beside it.
+Four kinds of entry, each printed as it finishes and kept in ``--json FILE``:
+
+* **env** (:data:`ENV_CASES`, :func:`bench_env`): an env stepped with uniformly random
+  actions at a batch of B parallel episodes, in its own fastest batched layout
+  (:func:`jaxmarl_lab.experiments.bench_kernels.rollout`), beside a bare reference kernel
+  of its core computation at the same B, their timed calls interleaved; ``ratio`` is env
+  rate / bare rate, the median over rounds.
+* **train** (:data:`TRAIN_CASES`, :func:`bench_training`): one chunk of training in the
+  runner's cache-sized groups (or one vmapped call), beside the env alone stepped at
+  B = runs with random actions, interleaved; ``ratio`` is training env-steps/s over
+  env-only env-steps/s, held to :data:`TRAIN_TARGETS` by learner family.
+* **config** (:func:`bench_config`): compile time of every shipped ``configs/*.yaml``
+  (init and chunk), held to :data:`COMPILE_TARGET_S`.
+* **devices** (:func:`bench_devices`, with more than one device): the same env or training
+  call with its batch on one device and split over all of them, interleaved.
+
+Figures are agent-steps/s (one robot's step; training: one robot's learning update) and
+env-steps/s, the median of ``repeats`` timed rounds after a warm-up call (which comes after
+the compile, timed apart), with the spread (min - max). A timed round repeats a call until
+it has run ``min_seconds``, so short calls are not timer noise. Peak RSS is per entry: the
+process's high-water mark is reset before the entry where Linux allows it
+(``/proc/self/clear_refs``), so ``peak_rss_mb`` is the most the process held during that
+entry (its baseline, jax and earlier compiled programs, included: an upper bound of what the
+entry needs alone), with ``rss_before_mb`` beside it; elsewhere it is the process's peak so
+far (``getrusage``).
 """
 
 from __future__ import annotations
 
+import ctypes
+import dataclasses
+import gc
 import json
+import math
 import platform
 import resource
 import statistics
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 
-from jaxmarl_lab.core.config import Resolved
-from jaxmarl_lab.core.env import AutoReset
+from jaxmarl_lab.core.config import Resolved, load_config
+from jaxmarl_lab.core.devices import place_runs, shard_along
 from jaxmarl_lab.core.learner import chunk_over_runs
-from jaxmarl_lab.core.devices import place_runs
 from jaxmarl_lab.core.runner import group_size, init_states
+from jaxmarl_lab.experiments import bench_kernels as K
+
+#: the batch sizes of the env entries; ``--quick`` runs :data:`QUICK_BATCHES`
+BATCHES = (1, 64, 1024, 4096, 16384)
+QUICK_BATCHES = (4096,)
+#: training throughput over env-only throughput, at least, by learner family
+TRAIN_TARGETS = {"tabular": 0.3, "deep": 0.1}
+#: seconds, at most, to compile (init and chunk) any shipped config
+COMPILE_TARGET_S = 30.0
+#: predator_flocking env step / bare flocking kernel at B = 4096, at least
+FLOCKING_TARGET = 0.5
+#: MB, at most, of peak RSS for B = 4096 predator_flocking
+FLOCKING_RSS_TARGET_MB = 1024.0
 
 
-#: name -> (env section, learner section, learners per run); long enough not to finish
-CASES = {
-    "gridworld cq_lambda": ({"id": "gridworld", "num_agents": 2, "max_steps": 5000},
-                            {"id": "cq_lambda", "n_episodes": 10_000}, 2),
-    "bag_shaking q_lambda": ({"id": "bag_shaking"},
-                             {"id": "q_lambda", "n_episodes": 10_000, "alpha0": 0.05,
-                              "gamma": 0.9, "learning_rate": "constant",
-                              "exploration": "epsilon_greedy", "epsilon": 0.1}, 1),
-    "bag_shaking human_robot_cq_lambda": ({"id": "bag_shaking"},
-                                          {"id": "human_robot_cq_lambda",
-                                           "collaboration_trials": 10_000}, 1),
-    "predator_flocking cooperative_q": ({"id": "predator_flocking"},
-                                        {"id": "cooperative_q", "n_episodes": 1000,
-                                         "record_episode": 0}, 15),
-}
+# -- measuring ---------------------------------------------------------------------------
 
 
-def bench_training(case: str, runs: int, steps: int, repeats: int,
-                   grouped: bool = False) -> dict:
-    """Training throughput of ``runs`` runs of a :data:`CASES` entry: one vmapped call, or
-    (``grouped``) the runner's cache-sized groups called one after another."""
-    env, learner_section, per_run = CASES[case]
-    cfg = Resolved({"experiment": "bench", "env": env,
-                    "learner": {**learner_section, "steps_per_chunk": steps},
-                    "run": {"num_runs": runs, "progress": False}})
-    learner = cfg.learner_spec.learner
-    state = init_states(cfg)
-    size = group_size(cfg, state) if grouped else runs
-    groups = [place_runs(jax.tree.map(lambda x, k=k: x[k:k + size], state))
-              for k in range(0, runs, size)]
-    chunk = jax.jit(chunk_over_runs(learner))
-    t0 = time.perf_counter()
-    compiled = chunk.lower(groups[0]).compile()
-    compile_s = time.perf_counter() - t0
+def reset_peak_rss() -> bool:
+    """Reset the process's RSS high-water mark to its current RSS (Linux >= 4.0)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
 
-    def one_chunk(groups):
-        out = [compiled(g)[0] for g in groups]
-        jax.block_until_ready(out)
-        return out
 
-    groups = one_chunk(groups)  # warm-up
-    times = []
-    for _ in range(repeats):
+def rss_mb(field: str = "VmHWM") -> float:
+    """``VmHWM`` (peak) or ``VmRSS`` (now) of this process in MB; ``getrusage``'s peak where
+    /proc is not there."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+@dataclasses.dataclass
+class Job:
+    """One thing to time: ``fn(*args)`` returns a tuple whose first ``len(args)`` items are
+    the next args (anything after, such as metrics, is waited for and dropped). A call runs
+    ``fn`` once on each args tuple of ``states`` (the runner's groups, one after another)
+    and counts ``units``."""
+
+    fn: Callable
+    states: list
+    units: float
+    compiled: object = None  # set by the first time_interleaved that compiles it
+
+    @classmethod
+    def of(cls, fn_args, units: float) -> Job:
+        fn, args = fn_args
+        return cls(fn, [tuple(args)], units)
+
+
+def time_interleaved(jobs: list[Job], repeats: int, min_seconds: float = 0.0):
+    """``(compile seconds, seconds per call of each timed round)`` for every job, their
+    rounds interleaved (a, b, a, b, ...) so each round of every job sees the same machine
+    load: ratios of one round's times are far steadier than ratios of separate runs on a
+    shared machine. Per job: compile (timed), one warm-up call, then ``repeats`` rounds of
+    as many calls as the warm-up says last ``min_seconds``. A job compiled before (an
+    env-only comparator shared by entries) reports a compile time of 0."""
+    compiled, compile_s, inner = [], [], []
+    for job in jobs:
         t0 = time.perf_counter()
-        groups = one_chunk(groups)
-        times.append(time.perf_counter() - t0)
-    updates = runs * per_run * steps
-    how = f", in groups of {size}" if grouped else ""
-    row = rate_entry(f"{case} train, {runs} runs x {per_run}{how}", updates, "updates",
-                     compile_s, times, runs=runs, group_size=size)
-    row["env_steps_per_s"] = round(row["updates_per_s"] / per_run)
-    return row
-
-
-def time_call(fn, args, repeats: int) -> tuple[float, list[float]]:
-    """(compile seconds, wall seconds of each of ``repeats`` calls after a warm-up call) of
-    ``jax.jit(fn)(*args)``; the warm-up's output feeds the timed calls when ``fn`` returns
-    its own arguments' structure, so a chained state is timed, not a cached one."""
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    out = jax.block_until_ready(compiled(*args))
-    same = jax.tree.structure(out) == jax.tree.structure(args)
-    times = []
-    for _ in range(repeats):
+        if job.compiled is None:
+            job.compiled = jax.jit(job.fn).lower(*job.states[0]).compile()
+            compile_s.append(time.perf_counter() - t0)
+        else:
+            compile_s.append(0.0)  # compiled by an earlier entry
+        c = job.compiled
+        compiled.append(c)
         t0 = time.perf_counter()
-        out = jax.block_until_ready(compiled(*(out if same else args)))
-        times.append(time.perf_counter() - t0)
+        job.states = _call(c, job.states)  # warm-up, which also sizes the rounds
+        inner.append(max(1, math.ceil(min_seconds / max(time.perf_counter() - t0, 1e-9))))
+    times = [[] for _ in jobs]
+    for _ in range(repeats):
+        for k, (job, c) in enumerate(zip(jobs, compiled)):
+            t0 = time.perf_counter()
+            for _ in range(inner[k]):
+                job.states = _call(c, job.states)
+            times[k].append((time.perf_counter() - t0) / inner[k])
     return compile_s, times
+
+
+def _call(compiled, states):
+    outs = [compiled(*args) for args in states]  # dispatch every group, then wait
+    jax.block_until_ready(outs)
+    return [tuple(out[:len(args)]) for out, args in zip(outs, states)]
 
 
 def rate_entry(name: str, units: float, unit: str, compile_s: float, times: list[float],
                **extra) -> dict:
-    """One result row: median ``unit``/s over the timed calls, with the min-max spread."""
+    """One result row: median ``unit``/s over the timed rounds, with the min-max spread."""
     rates = sorted(units / t for t in times)
     return {"name": name, "compile_s": round(compile_s, 3),
             f"{unit}_per_s": round(statistics.median(rates)),
@@ -112,285 +152,401 @@ def rate_entry(name: str, units: float, unit: str, compile_s: float, times: list
             **extra}
 
 
-def env_rollout(env, params, batch: int, steps: int):
-    """``(rollout, args)``: ``steps`` auto-reset steps of ``batch`` parallel episodes with
-    uniformly random actions, one ``lax.scan``, ready for :func:`time_call`."""
-    env = AutoReset(env)
-    n = env.num_agents
-    keys = jax.random.split(jax.random.key(0), batch)
-    _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-
-    def rollout(states, key):
-        def one(carry, _):
-            states, key = carry
-            key, k_act, k_step = jax.random.split(key, 3)
-            actions = jax.vmap(lambda k: env.action_space.sample(k, n))(
-                jax.random.split(k_act, batch))
-            _, states, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k_step, batch), states, actions, params)
-            return (states, key), None
-
-        (states, key), _ = jax.lax.scan(one, (states, key), None, length=steps)
-        return states, key
-
-    return rollout, (states, jax.random.key(1))
+def ratio_of(num_times: list[float], den_times: list[float]) -> float:
+    """Median over rounds of rate(num) / rate(den) (= time(den) / time(num): both jobs count
+    the same units per call)."""
+    return round(statistics.median(d / n for n, d in zip(num_times, den_times)), 3)
 
 
-def bench_env_step(name: str, env, params, batch: int, steps: int, repeats: int,
-                   agents_in_use: int | None = None) -> dict:
-    """Env-only throughput: ``steps`` auto-reset steps of ``batch`` parallel episodes with
-    uniformly random actions, one jitted ``lax.scan``; counted in agent-steps of the
-    ``agents_in_use`` robots (default: all of ``env.num_agents``) and in env-steps."""
-    compile_s, times = time_call(*env_rollout(env, params, batch, steps), repeats)
-    return env_step_row(name, env, batch, steps, agents_in_use, compile_s, times)
+def steps_for(batch: int) -> int:
+    """Scan length of one env call: about 64 k env-steps, 4 to 1000 steps."""
+    return max(4, min(1000, (1 << 16) // batch))
 
 
-def env_step_row(name, env, batch, steps, agents_in_use, compile_s, times) -> dict:
-    in_use = env.num_agents if agents_in_use is None else agents_in_use
-    row = rate_entry(name, batch * steps * in_use, "agent_steps", compile_s, times,
-                     batch=batch)
-    row["env_steps_per_s"] = round(row["agent_steps_per_s"] / in_use)
-    return row
+# -- env entries -------------------------------------------------------------------------
 
 
-def time_interleaved(calls: list, repeats: int) -> tuple[list[float], list[list[float]]]:
-    """Like :func:`time_call` for several ``(fn, args)`` at once, their timed calls
-    interleaved (a, b, a, b, ...) so that each round sees the same machine load: ratios of
-    one round's times are far steadier than ratios of separate runs on a shared machine."""
-    compiled, outs, compile_s = [], [], []
-    for fn, args in calls:
-        t0 = time.perf_counter()
-        c = jax.jit(fn).lower(*args).compile()
-        compile_s.append(time.perf_counter() - t0)
-        compiled.append(c)
-        outs.append(jax.block_until_ready(c(*args)))
-    times = [[] for _ in calls]
-    for _ in range(repeats):
-        for k, c in enumerate(compiled):
-            t0 = time.perf_counter()
-            outs[k] = jax.block_until_ready(c(*outs[k]))
-            times[k].append(time.perf_counter() - t0)
-    return compile_s, times
+@dataclasses.dataclass(frozen=True)
+class EnvCase:
+    """An env entry: ``make`` options (with ``id``), its bare kernel ``(batch, steps) ->
+    (fn, args)``, the robots counted (default: all of the env's agents) and its batches."""
+
+    env: dict
+    kernel: Callable
+    agents_in_use: int | None = None
+    batches: tuple = BATCHES
+    quick_batches: tuple = QUICK_BATCHES
 
 
-def transport_bare_kernel(num_robots: int, num_cylinders: int, batch: int, steps: int,
-                          num_rays: int = 24):
-    """The transport env's core arithmetic with nothing around it, as the reference for its
-    entry: structure of arrays with the batch axis last (``[n, B]``, rays ``[n, K, B]``),
-    one step = random wheel changes, headings, the closed-form rigid fit (eq. A4), the pose
-    update with the walls as the only contact (a clamp), and the 24 rays of every robot
-    against the walls, the gate, ``num_cylinders`` cylinders, the ring neighbours and the
-    object. No reset, no failures, no observation assembly, no reward. Returns ``(rollout,
-    args)`` for :func:`time_call` / :func:`time_interleaved`."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from jaxmarl_lab.dynamics import aggregate as A
-    from jaxmarl_lab.dynamics import geometry as G
-    from jaxmarl_lab.envs.transport import wrap
-
-    n, b = num_robots, batch
-    r_c, r_r, rho, axle, dt, mu_t, mu_r = 0.3, 0.085, 0.385, 0.14, 0.1, 1.0, 0.15
-    ang = 2 * np.pi * np.arange(n) / n
-    ax, ay = jnp.asarray(np.cos(ang), jnp.float32)[:, None], \
-        jnp.asarray(np.sin(ang), jnp.float32)[:, None]
-    rays = 2 * np.pi * np.arange(num_rays) / num_rays
-    bx, by = (jnp.asarray(v, jnp.float32)[None, :, None] for v in (np.cos(rays), np.sin(rays)))
-    rot = [(m, float(np.cos(2 * np.pi * m / n)), float(np.sin(2 * np.pi * m / n)))
-           for m in A.neighbour_offsets(n) if m % n]
-    key = jax.random.key(0)
-    k1, k2, k3 = jax.random.split(key, 3)
-    cyl = jax.random.uniform(k1, (2, num_cylinders, b), jnp.float32, 3.5, 5.5)
-    state = (jax.random.uniform(k2, (b,), jnp.float32, 1.0, 2.5),  # cx
-             jnp.full((b,), 3.0), jnp.zeros(b), jax.random.uniform(k3, (n, b), jnp.float32,
-                                                                   -3.1, 3.1),  # theta, gamma
-             jnp.zeros((n, b)), jnp.zeros((n, b)), cyl, jax.random.key(1))
-
-    def rollout(state):
-        def one(state, _):
-            cx, cy, th, gam, wl, wr, cyl, key = state
-            key, k = jax.random.split(key)
-            a = jax.random.randint(k, (n, b), 0, 9)
-            wl = jnp.clip(wl + (a // 3 - 1) * 0.1, -10, 10)
-            wr = jnp.clip(wr + (a % 3 - 1) * 0.1, -10, 10)
-            c, s = G.cos_sin(th)
-            ex, ey = c * ax - s * ay, s * ax + c * ay
-            hc, hs = G.cos_sin(gam)  # the base heading relative to the object
-            hx, hy = c * hc - s * hs, s * hc + c * hs
-            v = 0.005 * (wl + wr)
-            ux, uy = v * hx, v * hy
-            rpx, rpy = -rho * ey, rho * ex
-            am = n + mu_t
-            sx, sy = rpx.sum(0), rpy.sum(0)
-            big_ux, big_uy = ux.sum(0), uy.sum(0)
-            t = (rpx * ux + rpy * uy).sum(0)
-            om = (t - (sx * big_ux + sy * big_uy) / am) / (rho * rho * n + mu_r
-                                                             - (sx * sx + sy * sy) / am)
-            ext = r_c + 2 * r_r
-            cx = jnp.clip(cx + dt * (big_ux - om * sx) / am, ext, 10 - ext)
-            cy = jnp.clip(cy + dt * (big_uy - om * sy) / am, ext, 6 - ext)
-            th = wrap(th + dt * om)
-            gam = wrap(gam + dt * 0.01 * (wr - wl) / axle)
-            ox, oy = (cx + rho * ex)[:, None], (cy + rho * ey)[:, None]
-            dx = hx[:, None] * bx - hy[:, None] * by
-            dy = hx[:, None] * by + hy[:, None] * bx
-            near = G.ray_box_inside(ox, oy, dx, dy, 0.0, 0.0, 10.0, 6.0)
-            near = jnp.minimum(near, G.ray_wall_with_gap(ox, oy, dx, dy, 5.0, 0.0, 6.0, 2.0, 4.0))
-            for k_ in range(num_cylinders):
-                near = jnp.minimum(near, G.ray_circle(ox, oy, dx, dy, cyl[0, k_], cyl[1, k_], r_c))
-            for _, cm, sm in rot:
-                jx = cx + rho * (cm * ex - sm * ey)
-                jy = cy + rho * (sm * ex + cm * ey)
-                near = jnp.minimum(near, G.ray_circle(ox, oy, dx, dy, jx[:, None], jy[:, None],
-                                                      r_r))
-            behind = G.ray_circle(ox, oy, dx, dy, cx, cy, r_c)
-            p = jnp.where(near < behind, G.proximity(near, r_r, 2.0), 0.0)
-            # the readings feed back (negligibly) so that they are not optimised away
-            cx = cx + 1e-9 * p.sum((0, 1))
-            return (cx, cy, th, gam, wl, wr, cyl, key), None
-
-        return (jax.lax.scan(one, state, None, length=steps)[0],)
-
-    return rollout, (state,)
+#: name -> case; one entry per env configuration (``--only`` matches these names)
+ENV_CASES = {
+    "gridworld, 2 robots": EnvCase(
+        {"id": "gridworld", "num_agents": 2},
+        lambda b, s: K.gridworld_bare_kernel(2, b, s)),
+    "predator_flocking, 15 robots": EnvCase(
+        {"id": "predator_flocking"}, lambda b, s: K.flocking_bare_kernel(15, b, s)),
+    "transport, 4 robots, 2 cylinders": EnvCase(
+        {"id": "transport", "num_agents": 4, "max_agents": 4, "num_cylinders": 2},
+        lambda b, s: K.transport_bare_kernel(4, 2, b, s)),
+    "transport, 4 robots in 10 slots, 2 cylinders": EnvCase(
+        {"id": "transport", "num_agents": 4, "max_agents": 10, "num_cylinders": 2},
+        lambda b, s: K.transport_bare_kernel(4, 2, b, s), agents_in_use=4,
+        batches=(4096,), quick_batches=()),
+    "transport, 10 robots, 2 cylinders": EnvCase(
+        {"id": "transport", "num_agents": 10, "max_agents": 10, "num_cylinders": 2},
+        lambda b, s: K.transport_bare_kernel(10, 2, b, s)),
+}
 
 
-def transport_entry(num_robots: int, slots: int, batch: int, steps: int, repeats: int) -> list:
-    """The transport env step (random discrete actions, 2 cylinders, 24 rays, as
-    :func:`bench_env_step`) with ``num_robots`` robots in use of ``slots`` static slots, and
-    the bare kernel for ``num_robots`` robots, their timed calls interleaved: ``ratio`` is
-    the median over rounds of env rate / bare rate."""
-    import numpy as np
-
+def make_env(options: dict):
     from jaxmarl_lab.core.registry import make
 
-    env, params = make("transport", num_agents=num_robots, max_agents=slots, num_cylinders=2)
+    options = dict(options)
+    return make(options.pop("id"), **options)
+
+
+def bench_env(name: str, batch: int, repeats: int, min_seconds: float = 0.0,
+              steps: int | None = None) -> dict:
+    """The env of ``ENV_CASES[name]`` at ``batch`` beside its bare kernel, interleaved."""
+    case = ENV_CASES[name]
+    env, params = make_env(case.env)
+    n = case.agents_in_use or env.num_agents
+    steps = steps or steps_for(batch)
+    units = batch * steps * n
+    before = _start_entry()
     (c_env, c_bare), (t_env, t_bare) = time_interleaved(
-        [env_rollout(env, params, batch, steps),
-         transport_bare_kernel(num_robots, 2, batch, steps)], repeats)
-    row = env_step_row(f"transport env step, {num_robots} robots in {slots} slots, "
-                       f"2 cylinders, B={batch}", env, batch, steps, num_robots, c_env, t_env)
-    bare = rate_entry(f"transport bare kernel, {num_robots} robots, B={batch}",
-                      batch * steps * num_robots, "agent_steps", c_bare, t_bare, batch=batch)
-    row["bare_agent_steps_per_s"] = bare["agent_steps_per_s"]
-    row["ratio"] = float(np.median(np.array(t_bare) / np.array(t_env)))
-    return [row, bare]
+        [Job.of(K.rollout(env, params, batch, steps), units),
+         Job.of(case.kernel(batch, steps), units)], repeats, min_seconds)
+    row = rate_entry(f"{name}, B={batch}", units, "agent_steps", c_env, t_env, kind="env",
+                     case=name, batch=batch, steps=steps, agents=n)
+    row["env_steps_per_s"] = round(row["agent_steps_per_s"] / n)
+    bare = rate_entry("bare", units, "agent_steps", c_bare, t_bare)
+    row.update(bare_agent_steps_per_s=bare["agent_steps_per_s"],
+               bare_compile_s=bare["compile_s"], ratio=ratio_of(t_env, t_bare))
+    return _end_entry(row, before)
 
 
-def bare_flocking_step(state, params):
-    """The reference kernel: alpha-lattice and navigation terms and the double integrator
-    for ``[n, B]`` arrays, nothing else (no obstacles, predators, states or rewards)."""
-    from jaxmarl_lab.dynamics import flocking as fl
+def _start_entry() -> float:
+    """Free what earlier entries left (garbage, jit caches, the allocator's free pages),
+    reset the RSS high-water mark; the RSS now."""
+    gc.collect()
+    jax.clear_caches()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+    reset_peak_rss()
+    return rss_mb("VmRSS")
 
-    px, py, vx, vy = state
-    active = jnp.ones(px.shape, bool)
-    ax, ay = fl.alpha_term(px, py, vx, vy, active, params)
-    adjacency = fl.neighbours(px, py, active, params.r_a)
-    zero = jnp.zeros_like(px)
-    nx, ny = fl.navigation_term(px, py, vx, vy, zero, zero, zero, zero, adjacency, params)
-    return fl.integrate(px, py, vx, vy, ax + nx, ay + ny, 0.01)
 
-
-def bench_predator_flocking(batch: int, steps: int, repeats: int) -> dict:
-    """Env-only throughput of predator_flocking (15 robots, 1 predator, 2 obstacles) on a
-    batch-last world, random actions, beside the bare flocking kernel at the same batch,
-    their timed calls interleaved: ``ratio`` is the median over rounds of env rate / bare
-    rate."""
-    from jaxmarl_lab.core.registry import make
-    from jaxmarl_lab.dynamics import flocking as fl
-
-    env, params = make("predator_flocking")
-    n = env.num_agents
-    _, world = env.reset(jax.random.split(jax.random.key(0), batch), params)
-
-    def rollout(world, key):
-        def one(carry, _):
-            world, key = carry
-            key, k = jax.random.split(key)
-            actions = jax.random.randint(k, (n, batch), 0, 4)
-            return (env.step(None, world, actions, params)[1], key), None
-
-        return jax.lax.scan(one, (world, key), None, length=steps)[0]
-
-    kernel_params = jax.tree.map(jnp.float32, fl.FlockingParams())
-    start = tuple(jax.random.uniform(k, (n, batch), minval=-30, maxval=30)
-                  for k in jax.random.split(jax.random.key(2), 4))
-
-    def kernel(state):
-        return (jax.lax.scan(lambda s, _: (bare_flocking_step(s, kernel_params), None),
-                             state, None, length=steps)[0],)
-
-    (c_env, _), (t_env, t_bare) = time_interleaved(
-        [(rollout, (world, jax.random.key(1))), (kernel, (start,))], repeats)
-    row = env_step_row(f"predator_flocking env step, {n} robots, B={batch}", env, batch,
-                       steps, n, c_env, t_env)
-    bare = rate_entry("kernel", batch * steps * n, "agent_steps", 0.0, t_bare)
-    row["bare_agent_steps_per_s"] = bare["agent_steps_per_s"]
-    row["ratio"] = float(statistics.median(b / e for b, e in zip(t_bare, t_env)))
+def _end_entry(row: dict, rss_before: float) -> dict:
+    row["peak_rss_mb"] = round(rss_mb(), 1)
+    row["rss_before_mb"] = round(rss_before, 1)
     return row
 
 
-def env_step_entries(quick: bool) -> list:
-    """Env-only entries, one thunk per row (env modules add theirs here)."""
-    from jaxmarl_lab.core.registry import make
-
-    repeats = 3 if quick else 5
-    entries = []
-    grid, grid_params = make("gridworld", num_agents=2)
-    for batch in (1, 64, 1024, 4096):
-        entries.append((f"gridworld env step, B={batch}",
-                        lambda b=batch: bench_env_step(f"gridworld env step, 2 robots, B={b}",
-                                                       grid, grid_params, b,
-                                                       200 if b >= 1024 else 2000, repeats)))
-    for batch in (1, 64, 1024, 4096):
-        entries.append((f"predator_flocking env step, B={batch}",
-                        lambda b=batch: bench_predator_flocking(
-                            b, 100 if b >= 1024 else 1000, repeats)))
-    for robots, slots in ((4, 4), (4, 10), (10, 10)):
-        entries.append((f"transport env step, {robots} robots in {slots} slots",
-                        lambda r=robots, s=slots: transport_entry(r, s, 4096, 100, repeats)))
-    return entries
+# -- training entries --------------------------------------------------------------------
 
 
-def training_entries(quick: bool) -> list:
-    repeats = 3 if quick else 5
-    plan = [("gridworld cq_lambda", runs, grouped)
-            for runs, grouped in ((1, False), (64, False), (1024, False), (1024, True))]
-    plan += [("bag_shaking q_lambda", 1024, True),
-             ("bag_shaking human_robot_cq_lambda", 1024, True),
-             ("predator_flocking cooperative_q", 1024, True)]
-    return [(f"{case} train, {runs} runs",
-             lambda c=case, r=runs, g=grouped: bench_training(
-                 c, r, 2000 if r < 1024 else 500, repeats, g))
-            for case, runs, grouped in plan]
+@dataclasses.dataclass(frozen=True)
+class TrainCase:
+    """A training entry: the config's ``env`` and ``learner`` sections (long enough not to
+    finish), how many runs, the scan steps of one chunk, and whether the runs go in the
+    runner's cache-sized groups (else one vmapped call). ``quick``: in ``--quick`` too."""
+
+    env: dict
+    learner: dict
+    runs: int = 1024
+    steps: int = 500
+    grouped: bool = True
+    quick: bool = True
 
 
-def _print_row(r: dict) -> None:
-    unit = next(k[:-6] for k in r if k.endswith("_per_s") and not k.startswith("env_steps"))
+#: name -> case: one entry per learner and env it is shipped with (every registered learner
+#: has one, tests/test_bench.py checks); a new learner family adds its entries here
+TRAIN_CASES = {
+    "gridworld q_lambda": TrainCase(
+        {"id": "gridworld", "num_agents": 1, "max_steps": 5000},
+        {"id": "q_lambda", "n_episodes": 10_000}),
+    "gridworld cq_lambda": TrainCase(
+        {"id": "gridworld", "num_agents": 2, "max_steps": 5000},
+        {"id": "cq_lambda", "n_episodes": 10_000}),
+    "gridworld cq_lambda, 1 run": TrainCase(
+        {"id": "gridworld", "num_agents": 2, "max_steps": 5000},
+        {"id": "cq_lambda", "n_episodes": 10_000}, runs=1, steps=2000, grouped=False,
+        quick=False),
+    "gridworld cq_lambda, 64 runs": TrainCase(
+        {"id": "gridworld", "num_agents": 2, "max_steps": 5000},
+        {"id": "cq_lambda", "n_episodes": 10_000}, runs=64, steps=2000, grouped=False,
+        quick=False),
+    "gridworld cq_lambda, 1024 runs in one call": TrainCase(
+        {"id": "gridworld", "num_agents": 2, "max_steps": 5000},
+        {"id": "cq_lambda", "n_episodes": 10_000}, grouped=False, quick=False),
+    "bag_shaking q_lambda": TrainCase(
+        {"id": "bag_shaking"},
+        {"id": "q_lambda", "n_episodes": 10_000, "alpha0": 0.05, "gamma": 0.9,
+         "learning_rate": "constant", "exploration": "epsilon_greedy", "epsilon": 0.1},
+        quick=False),
+    "bag_shaking human_robot_cq_lambda": TrainCase(
+        {"id": "bag_shaking"}, {"id": "human_robot_cq_lambda", "collaboration_trials": 10_000}),
+    "matrix_game (climbing) iq": TrainCase(
+        {"id": "matrix_game", "game": "climbing"}, {"id": "iq", "n_episodes": 1_000_000}),
+    "matrix_game (climbing) jaq": TrainCase(
+        {"id": "matrix_game", "game": "climbing"}, {"id": "jaq", "n_episodes": 1_000_000}),
+    "matrix_game (climbing) ivq": TrainCase(
+        {"id": "matrix_game", "game": "climbing"}, {"id": "ivq", "n_episodes": 1_000_000},
+        quick=False),
+    "coordination_grid ivq": TrainCase(
+        {"id": "coordination_grid", "k": -10.0, "max_steps": 20},
+        {"id": "ivq", "state": "joint", "n_episodes": 1_000_000}),
+    "coordination_grid sarsa_lambda": TrainCase(
+        {"id": "coordination_grid", "k": -10.0, "max_steps": 20},
+        {"id": "sarsa_lambda", "n_episodes": 1_000_000}),
+    "predator_flocking independent_q": TrainCase(
+        {"id": "predator_flocking"},
+        {"id": "independent_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
+    "predator_flocking cooperative_q": TrainCase(
+        {"id": "predator_flocking"},
+        {"id": "cooperative_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
+}
+
+
+def learner_family(learner) -> str:
+    """The subpackage of ``jaxmarl_lab.learners`` a learner lives in (tabular, deep)."""
+    parts = type(learner).__module__.split(".")
+    return parts[2] if parts[:2] == ["jaxmarl_lab", "learners"] and len(parts) > 2 else "other"
+
+
+def case_config(case: TrainCase) -> Resolved:
+    return Resolved({"experiment": "bench", "env": case.env,
+                     "learner": {**case.learner, "steps_per_chunk": case.steps},
+                     "run": {"num_runs": case.runs, "progress": False}})
+
+
+def train_groups(cfg: Resolved, grouped: bool = True, shard: bool = True):
+    """The runs of ``cfg`` as the runner packs them: cache-sized groups (or one), each split
+    over the devices (``shard``) or left on the default device."""
+    state = init_states(cfg)
+    runs = cfg.run.num_runs
+    size = group_size(cfg, state) if grouped else runs
+    put = place_runs if shard else (lambda tree: tree)
+    return [(put(jax.tree.map(lambda x, k=k: x[k:k + size], state)),)
+            for k in range(0, runs, size)], size
+
+
+#: env-only comparators by (env section, batch, steps, split), shared by training entries
+_ENV_ONLY: dict = {}
+
+
+def env_only_job(env, params, key, batch: int, steps: int, split: bool) -> Job:
+    """The env alone at ``batch`` (its own layout, random actions), its batch split over the
+    devices like the training groups it is compared with (``split``); built and compiled
+    once per ``key``."""
+    cache_key = (key, batch, steps, split)
+    if cache_key not in _ENV_ONLY:
+        fn, args = K.rollout(env, params, batch, steps)
+        if split:
+            args = shard_along(args, batch, -1 if getattr(env, "batch_last", False) else 0)
+        _ENV_ONLY[cache_key] = Job(fn, [args], batch * steps * env.num_agents)
+    return _ENV_ONLY[cache_key]
+
+
+def bench_training(name: str, repeats: int, min_seconds: float = 0.0) -> dict:
+    """Training throughput of ``TRAIN_CASES[name]`` beside its env alone at B = runs."""
+    case = TRAIN_CASES[name]
+    before = _start_entry()
+    cfg = case_config(case)
+    learner = cfg.learner_spec.learner
+    env, params = cfg.build_env()
+    n = env.num_agents
+    groups, size = train_groups(cfg, case.grouped)
+    units = case.runs * case.steps * n
+    split = len(jax.local_devices()) > 1 and size % len(jax.local_devices()) == 0
+    env_only = env_only_job(env, params, json.dumps(case.env, sort_keys=True), case.runs,
+                            case.steps, split)
+    (c_train, c_env), (t_train, t_env) = time_interleaved(
+        [Job(chunk_over_runs(learner), groups, units), env_only], repeats, min_seconds)
+    how = f"in groups of {size}" if case.grouped else "one call"
+    family = learner_family(learner)
+    row = rate_entry(f"{name} train, {case.runs} runs x {n} ({how})", units, "updates",
+                     c_train, t_train, kind="train", case=name, runs=case.runs,
+                     group_size=size, agents=n, family=family)
+    row["env_steps_per_s"] = round(row["updates_per_s"] / n)
+    env_row = rate_entry("env", units, "agent_steps", c_env, t_env)
+    row.update(env_only_env_steps_per_s=round(env_row["agent_steps_per_s"] / n),
+               env_only_compile_s=env_row["compile_s"], ratio=ratio_of(t_train, t_env))
+    if family in TRAIN_TARGETS:
+        row["target"] = TRAIN_TARGETS[family]
+        row["holds"] = row["ratio"] >= row["target"]
+    return _end_entry(row, before)
+
+
+# -- configs -----------------------------------------------------------------------------
+
+
+def shipped_configs() -> list[Path]:
+    """``configs/*.yaml`` of the checkout this package runs from, else of the cwd."""
+    for root in (Path(__file__).resolve().parents[2], Path.cwd()):
+        found = sorted((root / "configs").glob("*.yaml"))
+        if found:
+            return found
+    return []
+
+
+def bench_config(path: Path) -> dict:
+    """Seconds to build every run's state (``init``, compile included) and to compile one
+    chunk of its first group, as ``jaxmarl-lab train`` does."""
+    before = _start_entry()
+    cfg = load_config(path, ["run.progress=false"])
+    t0 = time.perf_counter()
+    groups, size = train_groups(cfg)
+    jax.block_until_ready(groups)
+    init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.jit(chunk_over_runs(cfg.learner_spec.learner)).lower(*groups[0]).compile()
+    compile_s = time.perf_counter() - t0
+    row = {"name": f"config {path.name}: compile", "kind": "config", "case": path.name,
+           "init_s": round(init_s, 3), "compile_s": round(compile_s, 3),
+           "total_s": round(init_s + compile_s, 3), "group_size": size,
+           "target": COMPILE_TARGET_S}
+    row["holds"] = row["total_s"] < COMPILE_TARGET_S
+    return _end_entry(row, before)
+
+
+# -- devices -----------------------------------------------------------------------------
+
+
+def bench_devices_env(name: str, batch: int, repeats: int, min_seconds: float = 0.0) -> dict:
+    """The env of ``ENV_CASES[name]`` at ``batch`` with its batch on one device and split
+    over all devices (the env axis), interleaved: ``ratio`` = split rate / one-device rate."""
+    case = ENV_CASES[name]
+    env, params = make_env(case.env)
+    n = case.agents_in_use or env.num_agents
+    steps = steps_for(batch)
+    units = batch * steps * n
+    fn, args = K.rollout(env, params, batch, steps)
+    axis = -1 if getattr(env, "batch_last", False) else 0
+    split = shard_along(args, batch, axis)
+    before = _start_entry()
+    (c_one, c_all), (t_one, t_all) = time_interleaved(
+        [Job(fn, [args], units), Job(fn, [split], units)], repeats, min_seconds)
+    row = rate_entry(f"devices: {name}, B={batch}, split over {len(jax.local_devices())}",
+                     units, "agent_steps", c_all, t_all, kind="devices", case=name,
+                     batch=batch)
+    one = rate_entry("one", units, "agent_steps", c_one, t_one)
+    row.update(one_device_agent_steps_per_s=one["agent_steps_per_s"],
+               ratio=ratio_of(t_all, t_one))
+    return _end_entry(row, before)
+
+
+def bench_devices_training(name: str, repeats: int, min_seconds: float = 0.0) -> dict:
+    """``TRAIN_CASES[name]`` with each group on one device and split over all of them."""
+    case = TRAIN_CASES[name]
+    before = _start_entry()
+    cfg = case_config(case)
+    learner = cfg.learner_spec.learner
+    n = cfg.build_env()[0].num_agents
+    one, size = train_groups(cfg, case.grouped, shard=False)
+    split, _ = train_groups(cfg, case.grouped, shard=True)
+    units = case.runs * case.steps * n
+    chunk = chunk_over_runs(learner)
+    (c_one, c_all), (t_one, t_all) = time_interleaved(
+        [Job(chunk, one, units), Job(chunk, split, units)], repeats, min_seconds)
+    row = rate_entry(f"devices: {name} train, groups of {size} split over "
+                     f"{len(jax.local_devices())}", units, "updates", c_all, t_all,
+                     kind="devices", case=name, runs=case.runs)
+    row.update(one_device_updates_per_s=rate_entry("one", units, "updates", c_one,
+                                                   t_one)["updates_per_s"],
+               ratio=ratio_of(t_all, t_one))
+    return _end_entry(row, before)
+
+
+# -- the command -------------------------------------------------------------------------
+
+
+def entries(quick: bool) -> list[tuple[str, Callable]]:
+    """``(name, thunk)`` of every entry of a run, in order."""
+    repeats, min_s = (3, 0.1) if quick else (5, 0.25)
+    out = []
+    for name, case in ENV_CASES.items():
+        for b in case.quick_batches if quick else case.batches:
+            out.append((f"{name}, B={b}",
+                        lambda n=name, b=b: bench_env(n, b, repeats, min_s)))
+    for name, case in TRAIN_CASES.items():
+        if case.quick or not quick:
+            out.append((f"{name} train",
+                        lambda n=name: bench_training(n, repeats, min_s)))
+    if not quick:
+        out += [(f"config {p.name}", lambda p=p: bench_config(p)) for p in shipped_configs()]
+    if len(jax.local_devices()) > 1 and not quick:
+        out += [(f"devices: {name}, B=4096",
+                 lambda n=name: bench_devices_env(n, 4096, repeats, min_s))
+                for name, case in ENV_CASES.items() if 4096 in case.batches]
+        out += [(f"devices: {name} train",
+                 lambda n=name: bench_devices_training(n, repeats, min_s))
+                for name in ("gridworld cq_lambda", "predator_flocking cooperative_q")]
+    return out
+
+
+def _fmt_row(r: dict) -> str:
+    if r["kind"] == "config":
+        return (f"{r['name']:72s} init {r['init_s']:6.2f} s  chunk {r['compile_s']:6.2f} s  "
+                f"total {r['total_s']:6.2f} s (target < {r['target']:.0f} s: "
+                f"{'holds' if r['holds'] else 'FAILS'})  peak RSS {r['peak_rss_mb']:.0f} MB")
+    unit = "updates" if "updates_per_s" in r else "agent_steps"
     label = unit.replace("_", "-")
     extra = f"  ratio {r['ratio']:.2f}" if "ratio" in r else ""
-    print(f"{r['name']:72s} {r[unit + '_per_s']:>12,} {label}/s "
-          f"[{r[unit + '_per_s_min']:,} - {r[unit + '_per_s_max']:,}]  "
-          f"compile {r['compile_s']:.2f} s{extra}", flush=True)
+    if "holds" in r:
+        extra += f" (target >= {r['target']}: {'holds' if r['holds'] else 'FAILS'})"
+    return (f"{r['name']:72s} {r[unit + '_per_s']:>12,} {label}/s "
+            f"[{r[unit + '_per_s_min']:,} - {r[unit + '_per_s_max']:,}]  "
+            f"compile {r['compile_s']:.2f} s{extra}  peak RSS {r['peak_rss_mb']:.0f} MB")
+
+
+def targets(results: list[dict]) -> list[dict]:
+    """The issue's targets, each with the numbers that decide it (from this run)."""
+    out = []
+    flock = [r for r in results if r["kind"] == "env" and r["batch"] == 4096
+             and r["case"].startswith("predator_flocking")]
+    for r in flock:
+        out.append({"target": f"predator_flocking env / bare kernel at B=4096 >= "
+                              f"{FLOCKING_TARGET}", "value": r["ratio"],
+                    "holds": r["ratio"] >= FLOCKING_TARGET})
+        out.append({"target": f"predator_flocking B=4096 peak RSS < "
+                              f"{FLOCKING_RSS_TARGET_MB:.0f} MB", "value": r["peak_rss_mb"],
+                    "holds": r["peak_rss_mb"] < FLOCKING_RSS_TARGET_MB})
+    for r in results:
+        if r["kind"] in ("train", "config") and "holds" in r:
+            what = (f"{r['case']}: training / env-only >= {r['target']}" if r["kind"] == "train"
+                    else f"{r['case']}: compile < {r['target']:.0f} s")
+            out.append({"target": what,
+                        "value": r["ratio"] if r["kind"] == "train" else r["total_s"],
+                        "holds": r["holds"]})
+    return out
 
 
 def run_bench(quick: bool = False, json_path: str | None = None,
               only: str | None = None) -> list[dict]:
     """Every entry (or those whose name contains ``only``), printed as it finishes."""
-    entries = env_step_entries(quick) + training_entries(quick)
-    if only:
-        entries = [e for e in entries if only in e[0]]
+    start = time.perf_counter()
+    _ENV_ONLY.clear()
+    todo = [e for e in entries(quick) if not only or only in e[0]]
     results = []
-    for _, thunk in entries:
-        rows = thunk()
-        for r in rows if isinstance(rows, list) else [rows]:
-            results.append(r)
-            _print_row(r)
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    meta = {"devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
-            "machine": platform.machine(), "peak_rss_mb": round(peak_mb, 1)}
-    print(f"devices: {len(meta['devices'])} x {jax.devices()[0].platform}; "
-          f"peak RSS {meta['peak_rss_mb']} MB")
+    for _, thunk in todo:
+        r = thunk()
+        results.append(r)
+        print(_fmt_row(r), flush=True)
+    checks = targets(results)
+    for c in checks:
+        print(f"target: {c['target']}: {c['value']} {'holds' if c['holds'] else 'FAILS'}")
+    meta = {"devices": [str(d) for d in jax.devices()], "platform": jax.default_backend(),
+            "jax": jax.__version__, "machine": platform.machine(),
+            "processor": platform.processor(), "quick": quick,
+            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "wall_s": round(time.perf_counter() - start, 1)}
+    print(f"devices: {len(meta['devices'])} x {meta['platform']}; wall {meta['wall_s']} s; "
+          f"process peak RSS {meta['peak_rss_mb']} MB")
     if json_path:
         with open(json_path, "w") as f:
-            json.dump({"meta": meta, "results": results}, f, indent=2)
+            json.dump({"meta": meta, "results": results, "targets": checks}, f, indent=2)
     return results

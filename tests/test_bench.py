@@ -1,0 +1,144 @@
+"""``jaxmarl-lab bench``: the timing machinery, every env case beside its bare kernel, the
+training cases' coverage, the targets' arithmetic and the JSON a run writes."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmarl_lab.core.registry import learner_spec, list_learners
+from jaxmarl_lab.experiments import bench as B
+from jaxmarl_lab.experiments import bench_kernels as K
+
+
+def test_time_interleaved_chains_each_call_on_the_last_state():
+    def fn(count, x):
+        return count + 1, x * 1.0, jnp.sum(x)  # a trailing metric is waited for and dropped
+
+    job = B.Job(fn, [(jnp.int32(0), jnp.ones(8))], units=8.0)
+    compile_s, times = B.time_interleaved([job], repeats=3, min_seconds=0.0)
+    assert compile_s[0] > 0 and len(times[0]) == 3 and all(t > 0 for t in times[0])
+    # one warm-up call, then one call per round (min_seconds=0): four calls chained
+    assert int(job.states[0][0]) == 4
+    again = B.Job(fn, [(jnp.int32(0), jnp.ones(8))], 8.0, compiled=job.compiled)
+    compile_s, _ = B.time_interleaved([again], repeats=1)
+    assert compile_s == [0.0] and int(again.states[0][0]) == 2
+
+
+def test_every_group_of_a_job_is_called():
+    fn = lambda c: (c + 1,)  # noqa: E731
+    job = B.Job(fn, [(jnp.int32(0),), (jnp.int32(10),)], units=1.0)
+    B.time_interleaved([job], repeats=2)
+    assert [int(s[0]) for s in job.states] == [3, 13]
+
+
+def test_rates_and_ratios():
+    row = B.rate_entry("x", 100.0, "agent_steps", 1.0, [1.0, 2.0, 4.0])
+    assert (row["agent_steps_per_s"], row["agent_steps_per_s_min"],
+            row["agent_steps_per_s_max"]) == (50, 25, 100)
+    # per round, rate(num) / rate(den) = time(den) / time(num); the median of 2, 1, 0.5
+    assert B.ratio_of([1.0, 2.0, 4.0], [2.0, 2.0, 2.0]) == 1.0
+    assert B.ratio_of([1.0, 1.0, 1.0], [3.0, 2.0, 5.0]) == 3.0
+    assert B.steps_for(1) == 1000 and B.steps_for(16384) == 4 and B.steps_for(1024) == 64
+
+
+def test_peak_rss_follows_an_allocation():
+    before = B._start_entry()
+    assert B.rss_mb() >= before - 1
+    block = np.ones(300 * 2**20 // 8)  # 300 MB, touched
+    peak = B.rss_mb()
+    del block
+    assert peak - before > 250
+
+
+@pytest.mark.parametrize("name", list(B.ENV_CASES))
+def test_env_case_runs_beside_its_bare_kernel(name):
+    row = B.bench_env(name, 4, repeats=2, steps=3)
+    n = row["agents"]
+    assert row["kind"] == "env" and row["batch"] == 4 and row["steps"] == 3
+    assert row["agent_steps_per_s"] > 0 and row["bare_agent_steps_per_s"] > 0
+    assert row["agent_steps_per_s_min"] <= row["agent_steps_per_s"] \
+        <= row["agent_steps_per_s_max"]
+    assert abs(row["env_steps_per_s"] - row["agent_steps_per_s"] / n) <= 1
+    assert row["ratio"] > 0 and row["compile_s"] > 0 and row["bare_compile_s"] > 0
+    assert row["peak_rss_mb"] >= row["rss_before_mb"] > 0
+
+
+@pytest.mark.parametrize("make_rollout", [K.env_rollout, K.rollout])
+def test_rollouts_advance_the_episodes(make_rollout):
+    """Both layouts of predator_flocking move the robots and consume every step."""
+    env, params = B.make_env({"id": "predator_flocking"})
+    fn, args = make_rollout(env, params, 3, 5)
+    world, total, key = jax.jit(fn)(*args)
+    assert total.shape == (3,) and bool(jnp.all(jnp.isfinite(total)))
+    assert not np.allclose(np.asarray(world.px), np.asarray(args[0].px))
+
+
+def test_bare_kernels_keep_their_state_moving_and_finite():
+    for fn, args in (K.flocking_bare_kernel(5, 3, 4), K.gridworld_bare_kernel(2, 3, 50),
+                     K.transport_bare_kernel(4, 2, 3, 4)):
+        out = jax.jit(fn)(*args)[0]
+        changed = [not np.array_equal(np.asarray(a), np.asarray(b))
+                   for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(args[0]))
+                   if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key)]
+        assert any(changed)
+        assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(out)
+                   if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+def test_every_tabular_learner_has_a_training_case():
+    """A new tabular learner adds its entry to TRAIN_CASES (deep learners are the deep
+    branch's to add, with the family's own target)."""
+    benched = {case.learner["id"] for case in B.TRAIN_CASES.values()}
+    tabular = [lid for lid in list_learners()
+               if learner_spec(lid).learner.__class__.__module__.startswith(
+                   "jaxmarl_lab.learners.tabular")]
+    assert tabular and set(tabular) <= benched, set(tabular) - benched
+
+
+@pytest.mark.parametrize("name", list(B.TRAIN_CASES))
+def test_training_cases_are_valid_configs(name):
+    case = B.TRAIN_CASES[name]
+    cfg = B.case_config(case)
+    env, _ = cfg.build_env()
+    assert B.learner_family(cfg.learner_spec.learner) in B.TRAIN_TARGETS
+    assert env.num_agents >= 1 and cfg.run.num_runs == case.runs
+
+
+def test_targets_decide_from_the_rows():
+    rows = [{"kind": "env", "case": "predator_flocking, 15 robots", "batch": 4096,
+             "ratio": 0.6, "peak_rss_mb": 900.0},
+            {"kind": "env", "case": "predator_flocking, 15 robots", "batch": 64,
+             "ratio": 0.1, "peak_rss_mb": 5000.0},
+            {"kind": "train", "case": "a", "ratio": 0.2, "target": 0.3, "holds": False},
+            {"kind": "config", "case": "b.yaml", "total_s": 12.0, "target": 30.0,
+             "holds": True}]
+    got = {t["target"]: (t["value"], t["holds"]) for t in B.targets(rows)}
+    assert got == {"predator_flocking env / bare kernel at B=4096 >= 0.5": (0.6, True),
+                   "predator_flocking B=4096 peak RSS < 1024 MB": (900.0, True),
+                   "a: training / env-only >= 0.3": (0.2, False),
+                   "b.yaml: compile < 30 s": (12.0, True)}
+
+
+def test_run_bench_prints_and_writes_json(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    B.run_bench(quick=True, json_path=str(path), only="matrix_game (climbing) iq")
+    out = capsys.readouterr().out
+    assert "matrix_game (climbing) iq train" in out and "target:" in out
+    data = json.loads(path.read_text())
+    (row,) = data["results"]
+    assert row["kind"] == "train" and row["family"] == "tabular" and row["ratio"] > 0
+    assert row["holds"] == (row["ratio"] >= 0.3)
+    assert data["meta"]["quick"] is True and data["targets"][0]["value"] == row["ratio"]
+
+
+def test_quick_entries_are_a_subset_of_the_full_run():
+    quick = [name for name, _ in B.entries(quick=True)]
+    full = [name for name, _ in B.entries(quick=False)]
+    assert set(quick) < set(full)
+    assert any("predator_flocking, 15 robots, B=4096" in n for n in quick)
+    for b in B.BATCHES:
+        assert any(n.startswith(f"predator_flocking, 15 robots, B={b}") for n in full)
+    assert any(n.startswith("config ") for n in full)
