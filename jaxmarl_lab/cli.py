@@ -112,16 +112,19 @@ def _cmd_list(args) -> int:
 
 def _cmd_train(args) -> int:
     from jaxmarl_lab.core.config import load_config
+    from jaxmarl_lab.core.devices import initialize_distributed
     from jaxmarl_lab.core.runner import load_run_config, new_run_dir, remove_partial, train
 
     if args.resume:
         overrides = ([args.config] if args.config else []) + args.overrides
         cfg = load_run_config(args.resume, overrides)
+        initialize_distributed(cfg.run)
         result = train(cfg, Path(args.resume), resume=True, quiet=args.quiet)
     else:
         if not args.config:
             raise ConfigError("train needs a CONFIG file or --resume RUN_DIR")
         cfg = load_config(args.config, args.overrides)
+        initialize_distributed(cfg.run)
         run_dir = new_run_dir(cfg)
         try:
             result = train(cfg, run_dir, quiet=args.quiet)

@@ -32,9 +32,15 @@ TRASH = "retired"
 def manager(directory: Path, max_to_keep: int) -> ocp.CheckpointManager:
     directory = Path(directory).absolute()
     _empty_trash(directory)
+    # several processes (run.distributed): each keeps its own runs' checkpoints in its own
+    # directory, alone (no barrier with the others, its arrays saved as host arrays)
+    alone = {} if jax.process_count() == 1 else {
+        "multiprocessing_options": ocp.options.MultiprocessingOptions(
+            primary_host=jax.process_index(), active_processes={jax.process_index()})}
     options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                            enable_async_checkpointing=False,
-                                           todelete_subdir=TRASH, cleanup_tmp_directories=True)
+                                           todelete_subdir=TRASH, cleanup_tmp_directories=True,
+                                           **alone)
     return ocp.CheckpointManager(directory, options=options)
 
 
@@ -43,6 +49,8 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
     :class:`CheckpointError` that names the intact checkpoint to resume from (the partial
     write is a temporary directory, removed when a manager next opens the directory)."""
     intact = mgr.latest_step()
+    if jax.process_count() > 1:
+        state = jax.device_get(state)
     try:
         mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
                                                meta=ocp.args.JsonSave(meta)))

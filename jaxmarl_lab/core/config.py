@@ -47,6 +47,19 @@ class RunConfig(Options):
     progress: bool = Field(True, description="show a progress bar")
     on_nonfinite: Literal["stop", "drop_run"] = Field(
         "stop", description="a NaN or inf in a run: stop training, or drop that run and go on")
+    shard: Literal["runs", "envs", "none"] = Field(
+        "runs", description="with more than one device, the axis split over them: the run "
+        "axis, the episodes side by side in one run (learners with num_envs), or none")
+    distributed: bool = Field(
+        False, description="start jax.distributed first (or set JAXMARL_DISTRIBUTED=1); each "
+        "process then trains its share of the runs")
+    coordinator_address: str | None = Field(
+        None, description="host:port of process 0 (default: $JAX_COORDINATOR_ADDRESS or the "
+        "cluster's, e.g. Slurm's)")
+    num_processes: int | None = Field(
+        None, ge=1, description="processes in all (default: $JAX_NUM_PROCESSES or the cluster's)")
+    process_id: int | None = Field(
+        None, ge=0, description="this process (default: $JAX_PROCESS_ID or the cluster's)")
 
 
 class ExperimentConfig(Options):

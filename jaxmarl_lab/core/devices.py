@@ -1,11 +1,17 @@
-"""Placing the run axis across devices (jax is imported late, so the host-device flag can
-still be set before jax starts).
+"""Placing runs and envs across devices, and runs across processes (jax is imported late,
+so the host-device flag can still be set before jax starts).
 
-With more than one device (GPUs, or CPU cores exposed as host devices), the working batch of
-runs is split along its leading axis with a ``NamedSharding`` over a one-axis ``Mesh``;
-jit then runs each device's share in parallel. Runs never interact, so every number is the
-same as on one device. On a CPU the CLI exposes one host device per core (see
-:func:`configure_host_devices`), measured here 1.2x faster on 2 cores than one device.
+With more than one device (GPUs, or CPU cores exposed as host devices), each group of runs
+is split along the axis ``run.shard`` names (the run axis by default, or the env axis of a
+learner that steps ``num_envs`` episodes per run) with a ``NamedSharding`` over a one-axis
+``Mesh`` of this process's devices; jit then runs each device's share in parallel. Placement
+changes where a number is computed, never what: tests/test_devices.py checks that 2 devices
+give exactly what one gives. On a CPU the CLI exposes one host device per core (see
+:func:`configure_host_devices`; docs/benchmarks.md has the measurement behind that default).
+
+With several processes (``run.distributed``, :func:`initialize_distributed`), each process
+trains its own contiguous share of the runs (:func:`process_share`) on its own devices;
+runs never interact, so no data crosses processes during training.
 """
 
 from __future__ import annotations
@@ -62,3 +68,54 @@ def place_runs(tree):
     import jax
 
     return shard_along(tree, int(jax.tree.leaves(tree)[0].shape[0]), 0)
+
+
+def place(tree, shard: str = "runs", num_envs: int | None = None):
+    """A group's state placed as ``run.shard`` says: its run axis (0) split over the devices
+    (``"runs"``), its env axis (1, length ``num_envs``: the episodes one run steps side by
+    side) split (``"envs"``), or left where it is (``"none"``). Placement never changes what
+    is computed, only where (jit partitions the chunk to follow its inputs)."""
+    if shard == "none":
+        return tree
+    if shard == "envs":
+        return shard_along(tree, int(num_envs), 1)
+    return place_runs(tree)
+
+
+def _int_env(name: str) -> int | None:
+    value = os.environ.get(name)
+    return int(value) if value not in (None, "") else None
+
+
+def initialize_distributed(run) -> bool:
+    """``jax.distributed.initialize`` when ``run.distributed`` (or $JAXMARL_DISTRIBUTED is
+    set and not 0): coordinator, process count and id from ``run``, else from
+    $JAX_COORDINATOR_ADDRESS, $JAX_NUM_PROCESSES and $JAX_PROCESS_ID, else detected by jax
+    (Slurm, Open MPI, ...). Must come before jax computes anything. True if it started."""
+    if not (run.distributed or os.environ.get("JAXMARL_DISTRIBUTED", "0") not in ("", "0")):
+        return False
+    import jax
+
+    process_id = run.process_id if run.process_id is not None else _int_env("JAX_PROCESS_ID")
+    jax.distributed.initialize(
+        coordinator_address=run.coordinator_address or os.environ.get("JAX_COORDINATOR_ADDRESS"),
+        num_processes=run.num_processes or _int_env("JAX_NUM_PROCESSES"),
+        process_id=process_id)
+    return True
+
+
+def process_share(num_runs: int):
+    """The run indices this process trains (a contiguous share, the first processes one run
+    more when they do not divide evenly), or None when it is the only process."""
+    import jax
+    import numpy as np
+
+    count = jax.process_count()
+    if count == 1:
+        return None
+    if num_runs < count:
+        from jaxmarl_lab.core.errors import ConfigError
+
+        raise ConfigError(f"run.num_runs = {num_runs} is not allowed: {count} processes need "
+                          f"at least one run each")
+    return np.array_split(np.arange(num_runs), count)[jax.process_index()]

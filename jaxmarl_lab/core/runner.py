@@ -27,7 +27,7 @@ import yaml
 from jaxmarl_lab.core import checkpoint
 from jaxmarl_lab.core.config import (Resolved, apply_overrides, parse_overrides, read_yaml,
                                      shape_keys_differ)
-from jaxmarl_lab.core.devices import place_runs
+from jaxmarl_lab.core.devices import place, process_share
 from jaxmarl_lab.core.errors import ConfigError, NonFiniteError
 from jaxmarl_lab.core.learner import compiled_chunk, compiled_progress
 from jaxmarl_lab.core.progress import Progress
@@ -131,8 +131,10 @@ class RunBatch:
     interact, so every run's numbers are the same whatever group it lands in.
     """
 
-    def __init__(self, state, progress_fn, group_size: int, checked=None):
+    def __init__(self, state, progress_fn, group_size: int, checked=None, placer=None):
         self.full = state
+        #: how a group's state goes onto the devices (``run.shard``, core/devices.py)
+        self.placer = placer or place
         #: the part of a state the NaN/inf check reads (a learner's ``finite_check_part``)
         self.checked = checked or (lambda s: s)
         self.num_runs = int(jax.tree.leaves(state)[0].shape[0])
@@ -179,7 +181,7 @@ class RunBatch:
                 work = self.full
             else:
                 work = jax.tree.map(lambda x, r=jnp.asarray(runs): x[r], self.full)
-            self.groups.append((runs, np.asarray(real), place_runs(work)))
+            self.groups.append((runs, np.asarray(real), self.placer(work)))
 
     def chunk(self, chunk_fn):
         """One chunk of every group: (host metrics, run id of each row or None for padding,
@@ -231,26 +233,36 @@ def group_size(cfg: Resolved, state) -> int:
     """Runs per compiled call: ``run.group_size``; on a GPU all runs; on a CPU as many runs
     per device as fit in :data:`CPU_GROUP_BYTES` (a power of two). A run's size is what its
     learner's ``working_set_bytes`` says each step touches, else its whole state."""
+    runs = int(jax.tree.leaves(state)[0].shape[0])  # this process's runs
     if cfg.run.group_size is not None:
         return cfg.run.group_size
     if jax.default_backend() != "cpu":
-        return cfg.run.num_runs
+        return runs
     learner = cfg.learner_spec.learner
     if hasattr(learner, "working_set_bytes"):
-        per_run = learner.working_set_bytes(state) // cfg.run.num_runs
+        per_run = learner.working_set_bytes(state) // runs
     else:
-        per_run = sum(x.nbytes for x in jax.tree.leaves(state)) // cfg.run.num_runs
+        per_run = sum(x.nbytes for x in jax.tree.leaves(state)) // runs
     per_device = 1 << max(0, (CPU_GROUP_BYTES // max(per_run, 1)).bit_length() - 1)
-    return min(per_device * len(jax.devices()), cfg.run.num_runs)
+    return min(per_device * len(jax.local_devices()), runs)
 
 
 def new_run_dir(cfg: Resolved) -> Path:
-    """``out_dir/experiment/name``; a default (timestamp) name gets a suffix if taken."""
+    """``out_dir/experiment/name``; a default (timestamp) name gets a suffix if taken. With
+    several processes (``run.distributed``) each writes ``out_dir/experiment/name/processI``
+    and ``run.name`` is required (the processes' clocks would name different directories)."""
     root = Path(cfg.run.out_dir)
     if root.exists() and not root.is_dir():
         raise ConfigError(f"run.out_dir = {str(root)!r} is not allowed: it is a file")
-    if cfg.run.name is not None:
-        run_dir = root / cfg.experiment / cfg.run.name
+    if jax.process_count() > 1:
+        if cfg.run.name is None:
+            raise ConfigError(f"run.name = None is not allowed with {jax.process_count()} "
+                              "processes: give every process the same run.name")
+        name = f"{cfg.run.name}/process{jax.process_index()}"
+    else:
+        name = cfg.run.name
+    if name is not None:
+        run_dir = root / cfg.experiment / name
         if run_dir.exists():
             raise ConfigError(
                 f"run.name = {cfg.run.name!r} is not allowed: {str(run_dir)!r} already exists "
@@ -313,7 +325,16 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
     ``hyper`` and ``env_params`` give each run its own traced values (see
     :func:`init_states`)."""
     learner = cfg.learner_spec.learner
-    state = init_states(cfg, hyper=hyper, env_params=env_params)
+    # several processes (run.distributed): this one trains its share of the runs, whose
+    # global indices are ``share`` (metrics and summaries name runs by those)
+    share = process_share(cfg.run.num_runs)
+    run_id = (lambda r: r) if share is None else (lambda r: None if r is None else int(share[r]))
+    state = init_states(cfg, run_indices=share, hyper=hyper, env_params=env_params)
+    if cfg.run.shard == "envs" and not hasattr(cfg.learner_options, "num_envs"):
+        raise ConfigError(f"run.shard = 'envs' is not allowed: learner "
+                          f"{cfg.learner_spec.id!r} steps one episode per run (no env axis); "
+                          "use 'runs' or 'none'")
+    num_envs = getattr(cfg.learner_options, "num_envs", None)
     chunk_fn = compiled_chunk(learner)
     progress_fn = compiled_progress(learner)
     chunks_done = 0
@@ -341,7 +362,8 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
             writer = SummaryWriter(str(run_dir / "tensorboard"))
 
     batch = RunBatch(state, progress_fn, group_size(cfg, state),
-                     getattr(learner, "finite_check_part", None))
+                     getattr(learner, "finite_check_part", None),
+                     functools.partial(place, shard=cfg.run.shard, num_envs=num_envs))
     done, total = batch.settled, int(batch.planned.sum())
     dropped = []
     start_time = time.perf_counter()
@@ -353,16 +375,18 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
         with bar:
             while done < total and (cfg.run.max_chunks is None or chunks_done < cfg.run.max_chunks):
                 metrics, run_ids, bad = batch.chunk(chunk_fn)
+                run_ids = [run_id(r) for r in run_ids]
+                bad_global = [(name, run_id(run)) for name, run in bad]
                 chunks_done += 1
                 step = batch.max_step()
                 if bad and cfg.run.on_nonfinite == "stop":
-                    raise NonFiniteError(run=bad[0][1], step=step, name=bad[0][0],
+                    raise NonFiniteError(run=bad_global[0][1], step=step, name=bad[0][0],
                                          chunk=chunks_done)
                 for name, run in bad:  # drop_run: the others train on
                     batch.drop(run, name)
-                    dropped.append({"run": run, "name": name, "chunk": chunks_done,
-                                    "env_step": step})
-                    bar.note(f"run {run} dropped: non-finite value in '{name}' at "
+                    dropped.append({"run": run_id(run), "name": name, "chunk": chunks_done,
+                                    "env_step": step, "row": run})
+                    bar.note(f"run {run_id(run)} dropped: non-finite value in '{name}' at "
                                      f"env step {step} (chunk {chunks_done})")
                 done = batch.settled
                 bar.update(done)
@@ -401,8 +425,11 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
         "env_steps_max": batch.max_step(),
         "wall_time_s": round(elapsed, 3),
         f"{learner.unit}_per_s": round((done - start_done) / max(elapsed, 1e-9), 2),
-        **learner.summarize(_without(state, [d["run"] for d in dropped])),
+        **learner.summarize(_without(state, [d.pop("row") for d in dropped])),
     }
+    if share is not None:
+        summary["process"] = {"index": jax.process_index(), "count": jax.process_count(),
+                              "runs": [int(share[0]), int(share[-1]) + 1]}
     if dropped:
         summary["dropped_runs"] = dropped  # the learner's numbers above leave them out
     if run_dir is not None:

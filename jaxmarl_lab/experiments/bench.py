@@ -194,7 +194,7 @@ ENV_CASES = {
         batches=(4096,), quick_batches=()),
     "transport, 10 robots, 2 cylinders": EnvCase(
         {"id": "transport", "num_agents": 10, "max_agents": 10, "num_cylinders": 2},
-        lambda b, s: K.transport_bare_kernel(10, 2, b, s)),
+        lambda b, s: K.transport_bare_kernel(10, 2, b, s), quick_batches=()),
 }
 
 
@@ -267,7 +267,7 @@ class TrainCase:
 TRAIN_CASES = {
     "gridworld q_lambda": TrainCase(
         {"id": "gridworld", "num_agents": 1, "max_steps": 5000},
-        {"id": "q_lambda", "n_episodes": 10_000}),
+        {"id": "q_lambda", "n_episodes": 10_000}, quick=False),
     "gridworld cq_lambda": TrainCase(
         {"id": "gridworld", "num_agents": 2, "max_steps": 5000},
         {"id": "cq_lambda", "n_episodes": 10_000}),
@@ -292,19 +292,21 @@ TRAIN_CASES = {
     "matrix_game (climbing) iq": TrainCase(
         {"id": "matrix_game", "game": "climbing"}, {"id": "iq", "n_episodes": 1_000_000}),
     "matrix_game (climbing) jaq": TrainCase(
-        {"id": "matrix_game", "game": "climbing"}, {"id": "jaq", "n_episodes": 1_000_000}),
+        {"id": "matrix_game", "game": "climbing"}, {"id": "jaq", "n_episodes": 1_000_000},
+        quick=False),
     "matrix_game (climbing) ivq": TrainCase(
         {"id": "matrix_game", "game": "climbing"}, {"id": "ivq", "n_episodes": 1_000_000},
         quick=False),
     "coordination_grid ivq": TrainCase(
         {"id": "coordination_grid", "k": -10.0, "max_steps": 20},
-        {"id": "ivq", "state": "joint", "n_episodes": 1_000_000}),
+        {"id": "ivq", "state": "joint", "n_episodes": 1_000_000}, quick=False),
     "coordination_grid sarsa_lambda": TrainCase(
         {"id": "coordination_grid", "k": -10.0, "max_steps": 20},
         {"id": "sarsa_lambda", "n_episodes": 1_000_000}),
     "predator_flocking independent_q": TrainCase(
         {"id": "predator_flocking"},
-        {"id": "independent_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
+        {"id": "independent_q", "n_episodes": 1000, "record_episode": 0}, steps=100,
+        quick=False),
     "predator_flocking cooperative_q": TrainCase(
         {"id": "predator_flocking"},
         {"id": "cooperative_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
@@ -492,7 +494,8 @@ def _fmt_row(r: dict) -> str:
     if r["kind"] == "config":
         return (f"{r['name']:72s} init {r['init_s']:6.2f} s  chunk {r['compile_s']:6.2f} s  "
                 f"total {r['total_s']:6.2f} s (target < {r['target']:.0f} s: "
-                f"{'holds' if r['holds'] else 'FAILS'})  peak RSS {r['peak_rss_mb']:.0f} MB")
+                f"{'holds' if r['holds'] else 'FAILS'})  peak RSS {r['peak_rss_mb']:.0f} MB"
+                f"  ({r['wall_s']:.0f} s)")
     unit = "updates" if "updates_per_s" in r else "agent_steps"
     label = unit.replace("_", "-")
     extra = f"  ratio {r['ratio']:.2f}" if "ratio" in r else ""
@@ -500,7 +503,8 @@ def _fmt_row(r: dict) -> str:
         extra += f" (target >= {r['target']}: {'holds' if r['holds'] else 'FAILS'})"
     return (f"{r['name']:72s} {r[unit + '_per_s']:>12,} {label}/s "
             f"[{r[unit + '_per_s_min']:,} - {r[unit + '_per_s_max']:,}]  "
-            f"compile {r['compile_s']:.2f} s{extra}  peak RSS {r['peak_rss_mb']:.0f} MB")
+            f"compile {r['compile_s']:.2f} s{extra}  peak RSS {r['peak_rss_mb']:.0f} MB"
+            f"  ({r['wall_s']:.0f} s)")
 
 
 def targets(results: list[dict]) -> list[dict]:
@@ -533,7 +537,9 @@ def run_bench(quick: bool = False, json_path: str | None = None,
     todo = [e for e in entries(quick) if not only or only in e[0]]
     results = []
     for _, thunk in todo:
+        t0 = time.perf_counter()
         r = thunk()
+        r["wall_s"] = round(time.perf_counter() - t0, 1)
         results.append(r)
         print(_fmt_row(r), flush=True)
     checks = targets(results)

@@ -1,0 +1,153 @@
+"""Sharding across devices (``run.shard``) and processes (``run.distributed``): the results
+are exactly those of one device and one process.
+
+The device count is fixed when jax starts, so each side runs in its own python with
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from jaxmarl_lab.core.errors import ConfigError
+
+#: trains each (label, config) given as JSON on argv and saves every leaf of the final state;
+#: prints how the first group's state was placed (device count of a run-axis leaf and of an
+#: env-axis leaf)
+SCRIPT = r"""
+import json, sys
+import jax, numpy as np
+from jaxmarl_lab.core.config import Resolved
+from jaxmarl_lab.core.devices import place
+from jaxmarl_lab.core.runner import init_states, train
+
+out, cases = sys.argv[1], json.loads(sys.argv[2])
+report = {"devices": len(jax.devices())}
+arrays = {}
+for label, data in cases.items():
+    cfg = Resolved(data)
+    num_envs = getattr(cfg.learner_options, "num_envs", None)
+    placed = place(init_states(cfg), cfg.run.shard, num_envs)
+    leaves = jax.tree.leaves(placed)
+    report[label] = max(len(x.sharding.device_set) for x in leaves)
+    state = train(cfg, None, quiet=True).state
+    for k, leaf in enumerate(jax.tree.leaves(state)):
+        if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            leaf = jax.random.key_data(leaf)
+        arrays[f"{label}/{k}"] = np.asarray(leaf)
+np.savez(out, **arrays)
+print(json.dumps(report))
+"""
+
+GRID = {"experiment": "g", "env": {"id": "gridworld", "num_agents": 2},
+        "learner": {"id": "cq_lambda", "n_episodes": 4, "steps_per_chunk": 200},
+        "run": {"num_runs": 4, "progress": False, "max_chunks": 3}}
+DEEP = {"experiment": "d",
+        "env": {"id": "transport", "num_agents": 2, "max_agents": 2, "dt": 0.5, "delta": 1.0,
+                "max_steps": 300, "arena_length": 6.0, "arena_width": 4.0,
+                "start_x": [1.0, 1.5], "goal_x": [4.0, 4.5], "obstacle_x": [2.0, 3.5],
+                "gate_x": [2.0, 3.5], "action_type": "discrete"},
+        "learner": {"id": "dqn", "steps_per_chunk": 40, "buffer_size": 500, "batch_size": 16,
+                    "learning_starts": 20, "n_episodes": 4, "num_envs": 4, "hidden": [8]},
+        "run": {"num_runs": 2, "progress": False, "max_chunks": 2}}
+
+
+def with_shard(data, shard):
+    return {**data, "run": {**data["run"], "shard": shard}}
+
+
+def run_on(devices: int, cases: dict, tmp_path: Path):
+    out = tmp_path / f"on{devices}.npz"
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+           "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out), json.dumps(cases)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1]), dict(np.load(out))
+
+
+def test_two_devices_give_what_one_gives(tmp_path):
+    two, on_two = run_on(2, {"grid": with_shard(GRID, "runs"),
+                             "grid_none": with_shard(GRID, "none"),
+                             "deep": with_shard(DEEP, "runs"),
+                             "deep_envs": with_shard(DEEP, "envs")}, tmp_path)
+    one, on_one = run_on(1, {"grid": GRID, "deep": DEEP}, tmp_path)
+    assert two["devices"] == 2 and one["devices"] == 1
+    # the runs, and the envs of a run, really were split over both devices
+    assert (two["grid"], two["deep"], two["deep_envs"], two["grid_none"]) == (2, 2, 2, 1)
+    grid = [k[5:] for k in on_one if k.startswith("grid/")]
+    deep = [k[5:] for k in on_one if k.startswith("deep/")]
+    assert grid and deep
+    for k in grid:  # tabular, the run axis split or not: bit for bit
+        np.testing.assert_array_equal(on_two["grid/" + k], on_one["grid/" + k], err_msg=k)
+        np.testing.assert_array_equal(on_two["grid_none/" + k], on_one["grid/" + k])
+    for k in deep:
+        # a network's float sums: the program XLA partitions over 2 devices rounds some of
+        # them differently (measured: 1 ulp in 4 of 18 weights after 2 chunks, run or env
+        # axis split alike; one device with 1 run a call matches 2 a call bit for bit), so
+        # a deep run agrees to float32 rounding
+        for split in ("deep/", "deep_envs/"):
+            np.testing.assert_allclose(on_two[split + k], on_one["deep/" + k], rtol=1e-5,
+                                       atol=1e-6, err_msg=split + k)
+
+
+def test_env_sharding_needs_a_learner_with_an_env_axis(tmp_path):
+    from jaxmarl_lab.core.config import Resolved
+    from jaxmarl_lab.core.runner import train
+
+    with pytest.raises(ConfigError, match="run.shard = 'envs' is not allowed: learner "
+                                          "'cq_lambda' steps one episode per run"):
+        train(Resolved(with_shard(GRID, "envs")), None, quiet=True)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _metric_rows(run_dir: Path) -> dict:
+    """(chunk, run) -> that run's metrics row, from one metrics.jsonl."""
+    rows = {}
+    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
+        line = json.loads(line)
+        for row in line["runs"]:
+            rows[(line["chunk"], row["run"])] = row
+    return rows
+
+
+def test_two_processes_each_train_their_share_and_match_one_process(tmp_path):
+    config = f"{ROOT}/configs/gridworld_cq_lambda.yaml"
+    common = ["learner.n_episodes=4", "learner.steps_per_chunk=200", "run.num_runs=5",
+              "run.progress=false", f"run.out_dir={tmp_path}", "run.max_chunks=3"]
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+           "JAX_PLATFORMS": "cpu"}
+    cmd = [sys.executable, "-m", "jaxmarl_lab", "train", config, "--quiet"]
+    port = _free_port()
+    procs = [subprocess.Popen(cmd + common + [
+        "run.name=multi", "run.distributed=true", "run.num_processes=2",
+        f"run.process_id={i}", f"run.coordinator_address=127.0.0.1:{port}"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(2)]
+    single = subprocess.run(cmd + common + ["run.name=single"], cwd=ROOT, env=env,
+                            capture_output=True, text=True, timeout=600)
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-3000:]
+    assert single.returncode == 0, single.stderr[-3000:]
+    root = tmp_path / "gridworld_cq_lambda"
+    whole = _metric_rows(root / "single")
+    shares = [_metric_rows(root / "multi" / f"process{i}") for i in range(2)]
+    # runs 0-2 on process 0, 3-4 on process 1, named by their global index
+    assert {r for _, r in shares[0]} == {0, 1, 2} and {r for _, r in shares[1]} == {3, 4}
+    assert {**shares[0], **shares[1]} == whole
+    summaries = [json.loads((root / "multi" / f"process{i}" / "summary.json").read_text())
+                 for i in range(2)]
+    assert [s["process"] for s in summaries] == [{"index": 0, "count": 2, "runs": [0, 3]},
+                                                 {"index": 1, "count": 2, "runs": [3, 5]}]
