@@ -6,7 +6,7 @@
     jaxmarl-lab train-brax CONFIG [key=value ...]
     jaxmarl-lab evaluate RUN_DIR [--episodes N] [env overrides, e.g. num_agents=8]
     jaxmarl-lab reproduce NAME [--runs N] [--out DIR]
-    jaxmarl-lab bench [--quick] [--json FILE]
+    jaxmarl-lab bench [--quick] [--json FILE] [--only TEXT] [--scaling PNG]
     jaxmarl-lab render ENV --out DIR [--seed S] [--steps N] [--episodes E] [key=value ...]
 
 Bad input (config, overrides, paths) prints one ``error:`` line and exits 2 without a
@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
     bench.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bench.add_argument("--only", metavar="TEXT", help="only the entries whose name has TEXT")
+    bench.add_argument("--scaling", metavar="PNG", help="the scaling curves (against B and "
+                       "team size) instead, plotted to PNG")
 
     ren = sub.add_parser("render", help="draw an env's scripted policy: trajectory and GIF")
     ren.add_argument("env", help="env id (e.g. transport)")
@@ -180,7 +182,8 @@ def _cmd_reproduce(args) -> int:
 def _cmd_bench(args) -> int:
     from jaxmarl_lab.experiments.bench import run_bench
 
-    run_bench(quick=args.quick, json_path=args.json, only=args.only)
+    run_bench(quick=args.quick, json_path=args.json, only=args.only,
+              scaling=args.scaling)
     return 0
 
 

@@ -142,3 +142,31 @@ def test_quick_entries_are_a_subset_of_the_full_run():
     for b in B.BATCHES:
         assert any(n.startswith(f"predator_flocking, 15 robots, B={b}") for n in full)
     assert any(n.startswith("config ") for n in full)
+
+
+def test_team_cases_build_their_team_and_kernel():
+    for env_id, teams in (("predator_flocking", B.FLOCK_TEAMS),
+                          ("transport", B.TRANSPORT_TEAMS)):
+        for n in teams:
+            case = B.team_case(env_id, n)
+            env, _ = B.make_env(case.env)
+            assert env.num_agents == n
+            fn, (state,) = case.kernel(2, 1)
+            assert jax.tree.leaves(state)[0].shape[-1] == 2
+
+
+def test_scaling_plot_and_table_from_rows(tmp_path):
+    row = {"kind": "env", "case": "c", "batch": 64, "agents": 5, "agent_steps_per_s": 1000,
+           "agent_steps_per_s_min": 900, "agent_steps_per_s_max": 1100,
+           "bare_agent_steps_per_s": 2000, "ratio": 0.5}
+    rows = [dict(row, curve="batch"), dict(row, batch=128, curve="batch"),
+            dict(row, curve="team", env="predator_flocking"),
+            dict(row, agents=15, curve="team", env="predator_flocking")]
+    B.plot_scaling(rows, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+    table = B.scaling_markdown(rows).splitlines()
+    assert len(table) == 6 and table[3] == ("| batch | c | 128 | 5 | 1,000 | 900 - 1,100 | "
+                                            "2,000 | 0.50 |")
+    names = [n for n, _ in B.scaling_entries(quick=False)]
+    assert sum(n.startswith("scaling n: predator_flocking") for n in names) == 5
+    assert sum(n.startswith("scaling n: transport") for n in names) == 5

@@ -128,20 +128,26 @@ def test_two_processes_each_train_their_share_and_match_one_process(tmp_path):
               "run.progress=false", f"run.out_dir={tmp_path}", "run.max_chunks=3"]
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
            "JAX_PLATFORMS": "cpu"}
-    cmd = [sys.executable, "-m", "jaxmarl_lab", "train", config, "--quiet"]
-    port = _free_port()
-    procs = [subprocess.Popen(cmd + common + [
-        "run.name=multi", "run.distributed=true", "run.num_processes=2",
-        f"run.process_id={i}", f"run.coordinator_address=127.0.0.1:{port}"],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for i in range(2)]
-    single = subprocess.run(cmd + common + ["run.name=single"], cwd=ROOT, env=env,
-                            capture_output=True, text=True, timeout=600)
-    for p in procs:
-        _, err = p.communicate(timeout=600)
-        assert p.returncode == 0, err[-3000:]
-    assert single.returncode == 0, single.stderr[-3000:]
+    cmd = [sys.executable, "-m", "jaxmarl_lab", "train", "--quiet"]
+
+    def together(extra_multi, extra_single):
+        port = _free_port()
+        procs = [subprocess.Popen(
+            cmd + extra_multi(i) + ["run.distributed=true", "run.num_processes=2",
+                                    f"run.process_id={i}",
+                                    f"run.coordinator_address=127.0.0.1:{port}"],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for i in range(2)]
+        single = subprocess.run(cmd + extra_single, cwd=ROOT, env=env, capture_output=True,
+                                text=True, timeout=600)
+        for p in procs:
+            _, err = p.communicate(timeout=600)
+            assert p.returncode == 0, err[-3000:]
+        assert single.returncode == 0, single.stderr[-3000:]
+
     root = tmp_path / "gridworld_cq_lambda"
+    together(lambda i: [config] + common + ["run.name=multi"],
+             [config] + common + ["run.name=single"])
     whole = _metric_rows(root / "single")
     shares = [_metric_rows(root / "multi" / f"process{i}") for i in range(2)]
     # runs 0-2 on process 0, 3-4 on process 1, named by their global index
@@ -151,3 +157,10 @@ def test_two_processes_each_train_their_share_and_match_one_process(tmp_path):
                  for i in range(2)]
     assert [s["process"] for s in summaries] == [{"index": 0, "count": 2, "runs": [0, 3]},
                                                  {"index": 1, "count": 2, "runs": [3, 5]}]
+    # each process resumes its own share from its checkpoint and goes on as one process does
+    together(lambda i: ["--resume", str(root / "multi" / f"process{i}"), "run.max_chunks=5"],
+             ["--resume", str(root / "single"), "run.max_chunks=5"])
+    whole = _metric_rows(root / "single")
+    shares = [_metric_rows(root / "multi" / f"process{i}") for i in range(2)]
+    assert max(c for c, _ in whole) > 3
+    assert {**shares[0], **shares[1]} == whole

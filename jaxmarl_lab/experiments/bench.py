@@ -187,7 +187,7 @@ ENV_CASES = {
         {"id": "predator_flocking"}, lambda b, s: K.flocking_bare_kernel(15, b, s)),
     "transport, 4 robots, 2 cylinders": EnvCase(
         {"id": "transport", "num_agents": 4, "max_agents": 4, "num_cylinders": 2},
-        lambda b, s: K.transport_bare_kernel(4, 2, b, s)),
+        lambda b, s: K.transport_bare_kernel(4, 2, b, s), quick_batches=(1024,)),
     "transport, 4 robots in 10 slots, 2 cylinders": EnvCase(
         {"id": "transport", "num_agents": 4, "max_agents": 10, "num_cylinders": 2},
         lambda b, s: K.transport_bare_kernel(4, 2, b, s), agents_in_use=4,
@@ -206,9 +206,10 @@ def make_env(options: dict):
 
 
 def bench_env(name: str, batch: int, repeats: int, min_seconds: float = 0.0,
-              steps: int | None = None) -> dict:
-    """The env of ``ENV_CASES[name]`` at ``batch`` beside its bare kernel, interleaved."""
-    case = ENV_CASES[name]
+              steps: int | None = None, case: EnvCase | None = None) -> dict:
+    """The env of ``ENV_CASES[name]`` (or ``case``) at ``batch`` beside its bare kernel,
+    interleaved."""
+    case = case or ENV_CASES[name]
     env, params = make_env(case.env)
     n = case.agents_in_use or env.num_agents
     steps = steps or steps_for(batch)
@@ -353,9 +354,12 @@ def env_only_job(env, params, key, batch: int, steps: int, split: bool) -> Job:
     return _ENV_ONLY[cache_key]
 
 
-def bench_training(name: str, repeats: int, min_seconds: float = 0.0) -> dict:
-    """Training throughput of ``TRAIN_CASES[name]`` beside its env alone at B = runs."""
+def bench_training(name: str, repeats: int, min_seconds: float = 0.0,
+                   runs: int | None = None, steps: int | None = None) -> dict:
+    """Training throughput of ``TRAIN_CASES[name]`` (with ``runs`` and ``steps`` in place of
+    the case's, where given) beside its env alone at B = runs."""
     case = TRAIN_CASES[name]
+    case = dataclasses.replace(case, runs=runs or case.runs, steps=steps or case.steps)
     before = _start_entry()
     cfg = case_config(case)
     learner = cfg.learner_spec.learner
@@ -463,6 +467,91 @@ def bench_devices_training(name: str, repeats: int, min_seconds: float = 0.0) ->
     return _end_entry(row, before)
 
 
+# -- scaling -----------------------------------------------------------------------------
+
+#: team sizes of the scaling curves (predator_flocking needs at least 2 prey)
+FLOCK_TEAMS = (2, 5, 15, 50, 100)
+TRANSPORT_TEAMS = (2, 4, 6, 8, 10)
+#: the batch of the team-size curves
+SCALING_BATCH = 256
+
+
+def team_case(env_id: str, n: int) -> EnvCase:
+    if env_id == "predator_flocking":
+        return EnvCase({"id": "predator_flocking", "max_agents": n},
+                       lambda b, s: K.flocking_bare_kernel(n, b, s))
+    return EnvCase({"id": "transport", "num_agents": n, "max_agents": n, "num_cylinders": 2},
+                   lambda b, s: K.transport_bare_kernel(n, 2, b, s))
+
+
+def scaling_entries(quick: bool) -> list[tuple[str, Callable]]:
+    """Throughput against B (predator_flocking, 15 robots, and gridworld) and against team
+    size at B = :data:`SCALING_BATCH`, each beside its bare kernel; about 2**20 agent-steps a
+    call (``--quick``: 2**18, and fewer points)."""
+    repeats, min_s = (3, 0.05) if quick else (5, 0.2)
+    budget = 1 << (18 if quick else 20)
+    out = []
+    for name in ("predator_flocking, 15 robots", "gridworld, 2 robots"):
+        n = 15 if name.startswith("predator") else 2
+        for b in (BATCHES[::2] if quick else BATCHES):
+            steps = max(4, min(1000, budget // (b * n)))
+            out.append((f"scaling B: {name}, B={b}", lambda nm=name, b=b, s=steps: dict(
+                bench_env(nm, b, repeats, min_s, s), curve="batch")))
+    for env_id, teams in (("predator_flocking", FLOCK_TEAMS), ("transport", TRANSPORT_TEAMS)):
+        for n in (teams[::2] if quick else teams):
+            steps = max(4, min(1000, budget // (SCALING_BATCH * n)))
+            out.append((f"scaling n: {env_id}, {n} robots", lambda e=env_id, n=n, s=steps: dict(
+                bench_env(f"{e}, {n} robots", SCALING_BATCH, repeats, min_s, s,
+                          team_case(e, n)), curve="team", env=e)))
+    return out
+
+
+def plot_scaling(results: list[dict], path: Path) -> None:
+    """Agent-steps/s against B and against team size, env and bare kernel, to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_b, ax_n) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for case in dict.fromkeys(r["case"] for r in results if r.get("curve") == "batch"):
+        rows = [r for r in results if r.get("curve") == "batch" and r["case"] == case]
+        x = [r["batch"] for r in rows]
+        (line,) = ax_b.plot(x, [r["agent_steps_per_s"] for r in rows], "o-", label=case)
+        ax_b.plot(x, [r["bare_agent_steps_per_s"] for r in rows], "--",
+                  color=line.get_color(), label=f"{case}: bare kernel")
+    ax_b.set(xscale="log", yscale="log", xlabel="batch B (parallel episodes)",
+             ylabel="agent-steps/s", title="throughput against batch")
+    for env_id in ("predator_flocking", "transport"):
+        rows = [r for r in results if r.get("curve") == "team" and r["env"] == env_id]
+        if not rows:
+            continue
+        x = [r["agents"] for r in rows]
+        (line,) = ax_n.plot(x, [r["agent_steps_per_s"] for r in rows], "o-", label=env_id)
+        ax_n.plot(x, [r["bare_agent_steps_per_s"] for r in rows], "--",
+                  color=line.get_color(), label=f"{env_id}: bare kernel")
+    ax_n.set(xscale="log", yscale="log", xlabel="robots per team",
+             ylabel="agent-steps/s", title=f"throughput against team size (B={SCALING_BATCH})")
+    for ax in (ax_b, ax_n):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def scaling_markdown(results: list[dict]) -> str:
+    """The scaling numbers as a markdown table (for docs/benchmarks.md)."""
+    lines = ["| curve | entry | B | robots | agent-steps/s | spread | bare kernel | env / bare |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['curve']} | {r['case']} | {r['batch']} | {r['agents']} | "
+                     f"{r['agent_steps_per_s']:,} | {r['agent_steps_per_s_min']:,} - "
+                     f"{r['agent_steps_per_s_max']:,} | {r['bare_agent_steps_per_s']:,} | "
+                     f"{r['ratio']:.2f} |")
+    return "\n".join(lines)
+
+
 # -- the command -------------------------------------------------------------------------
 
 
@@ -476,8 +565,12 @@ def entries(quick: bool) -> list[tuple[str, Callable]]:
                         lambda n=name, b=b: bench_env(n, b, repeats, min_s)))
     for name, case in TRAIN_CASES.items():
         if case.quick or not quick:
+            # --quick: a quarter of the runs, at most 100 steps a chunk
+            runs, steps = ((max(1, case.runs // 4), min(case.steps, 100)) if quick
+                           else (None, None))
             out.append((f"{name} train",
-                        lambda n=name: bench_training(n, repeats, min_s)))
+                        lambda n=name, r=runs, s=steps: bench_training(n, repeats, min_s, r,
+                                                                       s)))
     if not quick:
         out += [(f"config {p.name}", lambda p=p: bench_config(p)) for p in shipped_configs()]
     if len(jax.local_devices()) > 1 and not quick:
@@ -530,11 +623,13 @@ def targets(results: list[dict]) -> list[dict]:
 
 
 def run_bench(quick: bool = False, json_path: str | None = None,
-              only: str | None = None) -> list[dict]:
-    """Every entry (or those whose name contains ``only``), printed as it finishes."""
+              only: str | None = None, scaling: str | None = None) -> list[dict]:
+    """Every entry (or those whose name contains ``only``), printed as it finishes; with
+    ``scaling`` (a PNG path) the scaling curves instead, plotted there."""
     start = time.perf_counter()
     _ENV_ONLY.clear()
-    todo = [e for e in entries(quick) if not only or only in e[0]]
+    todo = [e for e in (scaling_entries(quick) if scaling else entries(quick))
+            if not only or only in e[0]]
     results = []
     for _, thunk in todo:
         t0 = time.perf_counter()
@@ -542,6 +637,10 @@ def run_bench(quick: bool = False, json_path: str | None = None,
         r["wall_s"] = round(time.perf_counter() - t0, 1)
         results.append(r)
         print(_fmt_row(r), flush=True)
+    if scaling:
+        plot_scaling(results, Path(scaling))
+        print(scaling_markdown(results))
+        print(f"plotted to {scaling}")
     checks = targets(results)
     for c in checks:
         print(f"target: {c['target']}: {c['value']} {'holds' if c['holds'] else 'FAILS'}")
