@@ -11,15 +11,22 @@ temporary directory is cleaned at the next start). Retiring an old checkpoint be
 directory with only part of its files that the manager still listed (found by
 tests/test_crash_resume.py). So old checkpoints are first renamed into :data:`TRASH`
 (atomic) and only then removed.
+
+A process of a multi-process job (``run.distributed``) keeps its checkpoints in
+:class:`ProcessLocalManager`'s format instead (one ``.npz`` per checkpoint).
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
 from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 from jaxmarl_lab.core.errors import CheckpointError, ConfigError
@@ -29,19 +36,64 @@ from jaxmarl_lab.core.errors import CheckpointError, ConfigError
 TRASH = "retired"
 
 
-def manager(directory: Path, max_to_keep: int) -> ocp.CheckpointManager:
+def manager(directory: Path, max_to_keep: int):
+    """The checkpoint manager of ``directory``: orbax's, or with several processes
+    (``run.distributed``), or where such a process wrote it, a :class:`ProcessLocalManager`."""
     directory = Path(directory).absolute()
+    if jax.process_count() > 1 or any(directory.glob("*.npz")):
+        return ProcessLocalManager(directory, max_to_keep)
     _empty_trash(directory)
-    # several processes (run.distributed): each keeps its own runs' checkpoints in its own
-    # directory, alone (no barrier with the others, its arrays saved as host arrays)
-    alone = {} if jax.process_count() == 1 else {
-        "multiprocessing_options": ocp.options.MultiprocessingOptions(
-            primary_host=jax.process_index(), active_processes={jax.process_index()})}
     options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                            enable_async_checkpointing=False,
-                                           todelete_subdir=TRASH, cleanup_tmp_directories=True,
-                                           **alone)
+                                           todelete_subdir=TRASH, cleanup_tmp_directories=True)
     return ocp.CheckpointManager(directory, options=options)
+
+
+class ProcessLocalManager:
+    """Checkpoints one process of several keeps alone, in its own directory: ``STEP.npz``
+    with every leaf of the state (host arrays) and the JSON record. Orbax cannot do this: in
+    a multi-process job it writes host arrays from process 0 only and refuses host-local
+    jax arrays, while here each process holds different runs. A save writes a temporary
+    file, syncs it and renames it into place (atomic), then removes the oldest beyond
+    ``max_to_keep``, so a kill at any point leaves every listed checkpoint whole."""
+
+    def __init__(self, directory: Path, max_to_keep: int):
+        self.directory = Path(directory)
+        self.max_to_keep = max_to_keep
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for tmp in self.directory.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+    def all_steps(self) -> list[int]:
+        return sorted(int(p.stem) for p in self.directory.glob("*.npz") if p.stem.isdigit())
+
+    def latest_step(self) -> int | None:
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    def save(self, step: int, state: Any, meta: dict) -> None:
+        arrays = {f"leaf{k}": np.asarray(jax.device_get(x))
+                  for k, x in enumerate(jax.tree.leaves(state))}
+        tmp = self.directory / f".{step}.npz.tmp"
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.directory / f"{step}.npz")
+        for old in self.all_steps()[:-self.max_to_keep]:
+            (self.directory / f"{old}.npz").unlink(missing_ok=True)
+
+    def restore(self, step: int, like: Any) -> tuple[Any, dict]:
+        leaves, treedef = jax.tree.flatten(like)
+        with np.load(self.directory / f"{step}.npz") as data:
+            if len(data.files) - 1 != len(leaves):
+                raise ValueError("tree structures do not match")
+            out = [jnp.asarray(data[f"leaf{k}"], dtype=x.dtype) for k, x in enumerate(leaves)]
+            meta = json.loads(str(data["meta"]))
+        return jax.tree.unflatten(treedef, out), meta
+
+    def wait_until_finished(self) -> None:
+        pass
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
@@ -49,11 +101,12 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
     :class:`CheckpointError` that names the intact checkpoint to resume from (the partial
     write is a temporary directory, removed when a manager next opens the directory)."""
     intact = mgr.latest_step()
-    if jax.process_count() > 1:
-        state = jax.device_get(state)
     try:
-        mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                               meta=ocp.args.JsonSave(meta)))
+        if isinstance(mgr, ProcessLocalManager):
+            mgr.save(step, state, meta)
+        else:
+            mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                   meta=ocp.args.JsonSave(meta)))
     except OSError as exc:
         run_dir = Path(mgr.directory).parent
         kept = ("no earlier checkpoint exists" if intact is None
@@ -61,7 +114,8 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
                      f"with jaxmarl-lab train --resume {run_dir}")
         raise CheckpointError(f"could not save the checkpoint of chunk {step} in "
                               f"{str(mgr.directory)!r} ({exc.strerror or exc}); {kept}") from exc
-    _empty_trash(Path(mgr.directory))
+    if not isinstance(mgr, ProcessLocalManager):
+        _empty_trash(Path(mgr.directory))
 
 
 def _empty_trash(directory: Path) -> None:
@@ -74,8 +128,10 @@ def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> t
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise ConfigError(f"no checkpoint found in {str(mgr.directory)!r}")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
     try:
+        if isinstance(mgr, ProcessLocalManager):
+            return mgr.restore(step, like)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
         out = mgr.restore(step, args=ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
     except ValueError as exc:
