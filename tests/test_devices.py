@@ -90,7 +90,7 @@ def test_two_devices_give_what_one_gives(tmp_path):
     for k in deep:
         # a network's float sums: the program XLA partitions over 2 devices rounds some of
         # them differently (measured: 1 ulp in 4 of 18 weights after 2 chunks, run or env
-        # axis split alike; one device with 1 run a call matches 2 a call bit for bit), so
+        # axis split alike; one device with 1 run a call rounded them as with 2), so
         # a deep run agrees to float32 rounding
         for split in ("deep/", "deep_envs/"):
             np.testing.assert_allclose(on_two[split + k], on_one["deep/" + k], rtol=1e-5,
