@@ -10,7 +10,8 @@
     jaxmarl-lab render ENV --out DIR [--seed S] [--steps N] [--episodes E] [key=value ...]
 
 Bad input (config, overrides, paths) prints one ``error:`` line and exits 2 without a
-traceback, before anything is written. A run stopped by a non-finite value exits 3.
+traceback, before anything is written. A run stopped by a non-finite value exits 3; one
+stopped by a failed write (a full disk, a lost mount) exits 4, also with one line.
 """
 
 from __future__ import annotations
@@ -28,14 +29,22 @@ class _Parser(argparse.ArgumentParser):
         raise ConfigError(message)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least 1")
-    return value
+def _int_at_least(low: int):
+    """An argparse type: an integer of at least ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least {low}")
+        return value
+
+    return parse
+
+
+_positive_int = _int_at_least(1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("env", help="env id (e.g. transport)")
     ren.add_argument("overrides", nargs="*", help="env options, e.g. num_agents=8 gate=true")
     ren.add_argument("--out", required=True, help="directory for the figures")
-    ren.add_argument("--seed", type=int, default=0)
+    ren.add_argument("--seed", type=_int_at_least(0), default=0)
     ren.add_argument("--steps", type=_positive_int, default=4500, help="at most this many")
     ren.add_argument("--episodes", type=_positive_int, default=1)
     return parser
@@ -171,10 +180,11 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    from jaxmarl_lab.core.config import check_out_dir
     from jaxmarl_lab.experiments.reproductions import get
 
     rep = get(args.name)
-    out = rep.run(runs=args.runs, out_root=Path(args.out), quiet=args.quiet)
+    out = rep.run(runs=args.runs, out_root=check_out_dir("--out", args.out), quiet=args.quiet)
     print(f"outputs: {out}")
     return 0
 
@@ -188,7 +198,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from jaxmarl_lab.core.config import parse_overrides
+    from jaxmarl_lab.core.config import check_out_dir, parse_overrides
     from jaxmarl_lab.experiments.render import render
 
     overrides = {}
@@ -196,7 +206,8 @@ def _cmd_render(args) -> int:
         if len(path) != 1:
             raise ConfigError(f"render takes env options as key=value, got {'.'.join(path)!r}")
         overrides[path[0]] = value
-    for path in render(args.env, overrides, args.out, args.seed, args.steps, args.episodes):
+    out = check_out_dir("--out", args.out)
+    for path in render(args.env, overrides, out, args.seed, args.steps, args.episodes):
         print(path)
     return 0
 
@@ -217,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
             args.overrides += [x for x in extra if "=" in x and not x.startswith("-")]
             extra = [x for x in extra if not ("=" in x and not x.startswith("-"))]
         if extra:
-            raise ConfigError(f"unrecognized arguments: {' '.join(extra)}")
+            raise ConfigError(f"unrecognized arguments: {' '.join(extra)} (the options "
+                              f"are listed by jaxmarl-lab {args.command} --help)")
         return COMMANDS[args.command](args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -227,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 4
+    except OSError as exc:  # a full disk or a lost mount outside a checkpoint save
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"error: {exc.strerror or exc}{where}; a run stopped by this resumes from its "
+              "last checkpoint with jaxmarl-lab train --resume RUN_DIR", file=sys.stderr)
         return 4
     except KeyboardInterrupt:
         print("interrupted: resume with jaxmarl-lab train --resume RUN_DIR", file=sys.stderr)

@@ -95,6 +95,7 @@ class MatrixGame(Env):
     max_steps: int = 1
     #: the grid shape of the (single) cell, so learners can treat both games alike
     num_cells: int = 1
+    params_type = MatrixGameParams
 
     @property
     def num_agents(self) -> int:
@@ -113,10 +114,12 @@ class MatrixGame(Env):
                                 max_steps=jnp.int32(1))
 
     def reset(self, key, params):
+        self.check_params(params)
         state = MatrixGameState(time=jnp.int32(0), active=jnp.ones(2, bool))
         return jnp.zeros(2, jnp.int32), state
 
     def step(self, key, state, actions, params):
+        actions = self.check_step(actions, params)
         a, b = actions[0], actions[1]
         reward = params.payoff[:, a, b].astype(jnp.float32)
         total = params.payoff.sum(0)
