@@ -170,3 +170,18 @@ def test_scaling_plot_and_table_from_rows(tmp_path):
     names = [n for n, _ in B.scaling_entries(quick=False)]
     assert sum(n.startswith("scaling n: predator_flocking") for n in names) == 5
     assert sum(n.startswith("scaling n: transport") for n in names) == 5
+
+
+def test_a_learner_with_envs_per_run_is_counted_and_compared_at_runs_x_envs():
+    """How a deep learner's entry is timed (its cases are the deep branch's to add): a run
+    steps num_envs episodes a step, so the chunk counts runs x num_envs env-steps and the
+    env alone runs at that batch."""
+    case = B.TrainCase(
+        {"id": "transport", "num_agents": 2, "max_agents": 2, "action_type": "discrete"},
+        {"id": "dqn", "n_episodes": 1000, "num_envs": 3, "buffer_size": 200, "batch_size": 8,
+         "learning_starts": 1, "hidden": [8]}, runs=2, steps=5, grouped=False)
+    row = B.bench_training("tiny dqn", 1, case=case)
+    assert (row["runs"], row["envs"], row["agents"], row["family"]) == (2, 3, 2, "deep")
+    assert "2 runs x 3 envs x 2" in row["name"] and row["target"] == 0.1
+    assert row["updates_per_s"] > 0 and row["ratio"] > 0
+    assert (2 * 3, 5) in {k[1:3] for k in B._ENV_ONLY}

@@ -355,27 +355,31 @@ def env_only_job(env, params, key, batch: int, steps: int, split: bool) -> Job:
 
 
 def bench_training(name: str, repeats: int, min_seconds: float = 0.0,
-                   runs: int | None = None, steps: int | None = None) -> dict:
-    """Training throughput of ``TRAIN_CASES[name]`` (with ``runs`` and ``steps`` in place of
-    the case's, where given) beside its env alone at B = runs."""
-    case = TRAIN_CASES[name]
+                   runs: int | None = None, steps: int | None = None,
+                   case: TrainCase | None = None) -> dict:
+    """Training throughput of ``TRAIN_CASES[name]`` (or ``case``; with ``runs`` and
+    ``steps`` in place of the case's, where given) beside its env alone at B = the episodes
+    a chunk steps side by side: runs x ``learner.num_envs`` (1 for a learner without)."""
+    case = case or TRAIN_CASES[name]
     case = dataclasses.replace(case, runs=runs or case.runs, steps=steps or case.steps)
     before = _start_entry()
     cfg = case_config(case)
     learner = cfg.learner_spec.learner
     env, params = cfg.build_env()
     n = env.num_agents
+    envs = int(getattr(cfg.learner_options, "num_envs", 1))
     groups, size = train_groups(cfg, case.grouped)
-    units = case.runs * case.steps * n
+    units = case.runs * envs * case.steps * n
     split = len(jax.local_devices()) > 1 and size % len(jax.local_devices()) == 0
-    env_only = env_only_job(env, params, json.dumps(case.env, sort_keys=True), case.runs,
-                            case.steps, split)
+    env_only = env_only_job(env, params, json.dumps(case.env, sort_keys=True),
+                            case.runs * envs, case.steps, split)
     (c_train, c_env), (t_train, t_env) = time_interleaved(
         [Job(chunk_over_runs(learner), groups, units), env_only], repeats, min_seconds)
     how = f"in groups of {size}" if case.grouped else "one call"
     family = learner_family(learner)
-    row = rate_entry(f"{name} train, {case.runs} runs x {n} ({how})", units, "updates",
-                     c_train, t_train, kind="train", case=name, runs=case.runs,
+    each = f" x {envs} envs" if envs > 1 else ""
+    row = rate_entry(f"{name} train, {case.runs} runs{each} x {n} ({how})", units, "updates",
+                     c_train, t_train, kind="train", case=name, runs=case.runs, envs=envs,
                      group_size=size, agents=n, family=family)
     row["env_steps_per_s"] = round(row["updates_per_s"] / n)
     env_row = rate_entry("env", units, "agent_steps", c_env, t_env)
