@@ -309,8 +309,10 @@ def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run: it needs config.yaml and checkpoints/"
         )
-    # orbax names a finished checkpoint by its step; a save cut short is a *-tmp-* directory
-    if not any(p.name.isdigit() for p in (run_dir / "checkpoints").iterdir()):
+    # orbax names a finished checkpoint by its step (a process of several: STEP.npz); a save
+    # cut short is a *-tmp-* directory (a .STEP.npz.tmp file)
+    if not any(p.name.removesuffix(".npz").isdigit()
+               for p in (run_dir / "checkpoints").iterdir()):
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run that can be resumed: it has no "
             "finished checkpoint in checkpoints/ (it stopped before its first save); train "
