@@ -11,6 +11,9 @@ temporary directory is cleaned at the next start). Retiring an old checkpoint be
 directory with only part of its files that the manager still listed (found by
 tests/test_crash_resume.py). So old checkpoints are first renamed into :data:`TRASH`
 (atomic) and only then removed.
+
+A process of a multi-process job (``run.distributed``) keeps its checkpoints in
+:class:`ProcessLocalManager`'s format instead (one ``.npz`` per checkpoint).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import io
+import json
 import logging
 import os
 import re
@@ -28,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 from jaxmarl_lab.core.errors import CheckpointError, ConfigError
@@ -37,13 +43,64 @@ from jaxmarl_lab.core.errors import CheckpointError, ConfigError
 TRASH = "retired"
 
 
-def manager(directory: Path, max_to_keep: int) -> ocp.CheckpointManager:
+def manager(directory: Path, max_to_keep: int):
+    """The checkpoint manager of ``directory``: orbax's, or with several processes
+    (``run.distributed``), or where such a process wrote it, a :class:`ProcessLocalManager`."""
     directory = Path(directory).absolute()
+    if jax.process_count() > 1 or any(directory.glob("*.npz")):
+        return ProcessLocalManager(directory, max_to_keep)
     _empty_trash(directory)
     options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                            enable_async_checkpointing=False,
                                            todelete_subdir=TRASH, cleanup_tmp_directories=True)
     return ocp.CheckpointManager(directory, options=options)
+
+
+class ProcessLocalManager:
+    """Checkpoints one process of several keeps alone, in its own directory: ``STEP.npz``
+    with every leaf of the state (host arrays) and the JSON record. Orbax cannot do this: in
+    a multi-process job it writes host arrays from process 0 only and refuses host-local
+    jax arrays, while here each process holds different runs. A save writes a temporary
+    file, syncs it and renames it into place (atomic), then removes the oldest beyond
+    ``max_to_keep``, so a kill at any point leaves every listed checkpoint whole."""
+
+    def __init__(self, directory: Path, max_to_keep: int):
+        self.directory = Path(directory)
+        self.max_to_keep = max_to_keep
+        self.directory.mkdir(parents=True, exist_ok=True)
+        for tmp in self.directory.glob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+
+    def all_steps(self) -> list[int]:
+        return sorted(int(p.stem) for p in self.directory.glob("*.npz") if p.stem.isdigit())
+
+    def latest_step(self) -> int | None:
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    def save(self, step: int, state: Any, meta: dict) -> None:
+        arrays = {f"leaf{k}": np.asarray(jax.device_get(x))
+                  for k, x in enumerate(jax.tree.leaves(state))}
+        tmp = self.directory / f".{step}.npz.tmp"
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.directory / f"{step}.npz")
+        for old in self.all_steps()[:-self.max_to_keep]:
+            (self.directory / f"{old}.npz").unlink(missing_ok=True)
+
+    def restore(self, step: int, like: Any) -> tuple[Any, dict]:
+        leaves, treedef = jax.tree.flatten(like)
+        with np.load(self.directory / f"{step}.npz") as data:
+            if len(data.files) - 1 != len(leaves):
+                raise ValueError("tree structures do not match")
+            out = [jnp.asarray(data[f"leaf{k}"], dtype=x.dtype) for k, x in enumerate(leaves)]
+            meta = json.loads(str(data["meta"]))
+        return jax.tree.unflatten(treedef, out), meta
+
+    def wait_until_finished(self) -> None:
+        pass
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
@@ -62,9 +119,12 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
     cause = None
     absl_log.addFilter(held_log)
     try:
-        with contextlib.redirect_stderr(held_err):
-            mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                                   meta=ocp.args.JsonSave(meta)))
+        if isinstance(mgr, ProcessLocalManager):
+            mgr.save(step, state, meta)
+        else:
+            with contextlib.redirect_stderr(held_err):
+                mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                       meta=ocp.args.JsonSave(meta)))
     except (OSError, ValueError) as exc:
         cause = _io_failure(exc)
         if cause is None:
@@ -84,7 +144,8 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
             sys.stderr.write(held_err.getvalue())
             for record in held_log.records:
                 absl_log.handle(record)
-    _empty_trash(Path(mgr.directory))
+    if not isinstance(mgr, ProcessLocalManager):
+        _empty_trash(Path(mgr.directory))
 
 
 def _drain(buffer: io.StringIO, quiet_s: float = 0.3, most_s: float = 5.0) -> None:
@@ -145,8 +206,10 @@ def restore(mgr: ocp.CheckpointManager, like: Any, step: int | None = None) -> t
     step = mgr.latest_step() if step is None else step
     if step is None:
         raise ConfigError(f"no checkpoint found in {str(mgr.directory)!r}")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
     try:
+        if isinstance(mgr, ProcessLocalManager):
+            return mgr.restore(step, like)
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
         out = mgr.restore(step, args=ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
     except ValueError as exc:
