@@ -88,14 +88,18 @@ def test_bare_kernels_keep_their_state_moving_and_finite():
                    if jnp.issubdtype(x.dtype, jnp.floating))
 
 
-def test_every_tabular_learner_has_a_training_case():
-    """A new tabular learner adds its entry to TRAIN_CASES (deep learners are the deep
-    branch's to add, with the family's own target)."""
-    benched = {case.learner["id"] for case in B.TRAIN_CASES.values()}
-    tabular = [lid for lid in list_learners()
-               if learner_spec(lid).learner.__class__.__module__.startswith(
-                   "jaxmarl_lab.learners.tabular")]
-    assert tabular and set(tabular) <= benched, set(tabular) - benched
+def test_every_learner_has_a_training_case():
+    """A new learner adds its entries to TRAIN_CASES; a deep one at 1, 8 and 64 runs."""
+    runs = {}
+    for case in B.TRAIN_CASES.values():
+        runs.setdefault(case.learner["id"], set()).add(case.runs)
+    registered = list_learners()
+    assert set(registered) <= set(runs), set(registered) - set(runs)
+    deep = [lid for lid in registered
+            if learner_spec(lid).learner.__class__.__module__.startswith(
+                "jaxmarl_lab.learners.deep")]
+    assert sorted(deep) == ["ddpg", "ddqn", "dqn", "td3"]
+    assert all({1, 8, 64} <= runs[lid] for lid in deep)
 
 
 @pytest.mark.parametrize("name", list(B.TRAIN_CASES))
@@ -173,9 +177,8 @@ def test_scaling_plot_and_table_from_rows(tmp_path):
 
 
 def test_a_learner_with_envs_per_run_is_counted_and_compared_at_runs_x_envs():
-    """How a deep learner's entry is timed (its cases are the deep branch's to add): a run
-    steps num_envs episodes a step, so the chunk counts runs x num_envs env-steps and the
-    env alone runs at that batch."""
+    """How a deep learner's entry is timed: a run steps num_envs episodes a step, so the
+    chunk counts runs x num_envs env-steps and the env alone runs at that batch."""
     case = B.TrainCase(
         {"id": "transport", "num_agents": 2, "max_agents": 2, "action_type": "discrete"},
         {"id": "dqn", "n_episodes": 1000, "num_envs": 3, "buffer_size": 200, "batch_size": 8,

@@ -263,6 +263,12 @@ class TrainCase:
     quick: bool = True
 
 
+#: The deep learners' entries: the thesis's task, networks, batch and one episode per run
+#: (num_envs 1), at 1, 8 and 64 runs; a buffer of 1e5 transitions (the ring's insert does
+#: not copy the buffer; 1e6 x 64 runs would need 16 GB). The warm-up call fills the buffer
+#: past its 100-transition start (25 steps), so every timed step learns.
+DEEP_BENCH_BUFFER = 100_000
+
 #: name -> case: one entry per learner and env it is shipped with (every registered learner
 #: has one, tests/test_bench.py checks); a new learner family adds its entries here
 TRAIN_CASES = {
@@ -311,6 +317,13 @@ TRAIN_CASES = {
     "predator_flocking cooperative_q": TrainCase(
         {"id": "predator_flocking"},
         {"id": "cooperative_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
+    **{f"transport {algo}, {runs} run{'s' if runs > 1 else ''}": TrainCase(
+        {"id": "transport", "num_agents": 4, "max_agents": 4, "num_cylinders": 0,
+         "action_type": "discrete" if algo in ("dqn", "ddqn") else "continuous"},
+        {"id": algo, "buffer_size": DEEP_BENCH_BUFFER, "learning_starts": 100},
+        runs=runs, steps=steps, grouped=False, quick=(algo, runs) == ("dqn", 8))
+       for algo in ("dqn", "ddqn", "ddpg", "td3")
+       for runs, steps in ((1, 400), (8, 200), (64, 30 if algo in ("ddpg", "td3") else 100))},
 }
 
 
