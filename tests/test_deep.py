@@ -271,3 +271,23 @@ def test_greedy_selection_needs_a_time_limit(tmp_path):
                     "run": {"num_runs": 1, "progress": False, "out_dir": str(tmp_path)}})
     with pytest.raises(ConfigError, match="select_by"):
         init_states(cfg)
+
+
+@pytest.mark.parametrize("env", [
+    {"id": "gridworld", "num_agents": 2, "max_steps": 50},  # discrete observations: one-hot
+    {"id": "matrix_game", "game": "climbing"},
+    {"id": "coordination_grid", "max_steps": 20},
+    {"id": "bag_shaking"},
+    {"id": "predator_flocking"},
+], ids=lambda env: env["id"])
+def test_ddqn_trains_on_every_env_with_discrete_actions(env, tmp_path):
+    cfg = Resolved({
+        "experiment": "other", "env": env,
+        "learner": {"id": "ddqn", "n_episodes": 6, "steps_per_chunk": 20, "hidden": [8],
+                    "buffer_size": 500, "batch_size": 8, "learning_starts": 8},
+        "run": {"num_runs": 2, "progress": False, "out_dir": str(tmp_path),
+                "checkpoint_every": 100}})
+    result = train(cfg, tmp_path / env["id"], quiet=True)
+    assert result.summary["episodes"] == [6, 6]
+    assert min(result.summary["learning_steps"]) > 0
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(result.state.params))
