@@ -100,7 +100,7 @@ class ProcessLocalManager:
         return jax.tree.unflatten(treedef, out), meta
 
     def wait_until_finished(self) -> None:
-        pass
+        """Saves are synchronous (one atomic rename each): nothing to wait for."""
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
