@@ -91,6 +91,56 @@ def test_w_one_is_independent_learning():
     np.testing.assert_array_equal(np.asarray(coop.q), np.asarray(indep.q))
 
 
+@pytest.mark.parametrize("learner", [
+    {"id": "cooperative_q"},
+    {"id": "cooperative_q", "epsilon": 0.1, "ties": "random", "share": "own_pair"},
+])
+def test_skipped_draws_change_nothing(learner, monkeypatch):
+    """A chunk draws no noise where no proposal that a step takes needs it: drawing it
+    everywhere gives the same bits."""
+    cfg = small_cfg({**learner, "steps_per_chunk": 300}, runs=3)
+    lrn = cfg.learner_spec.learner
+    fast = jax.jit(lrn.train_chunk_runs)(init_states(cfg))
+    monkeypatch.setattr(type(lrn), "needs_draw",
+                        lambda self, state, obs, *rest: jnp.ones(obs.shape, bool))
+    forced = jax.jit(lrn.train_chunk_runs)(init_states(cfg))
+    for x, y in zip(jax.tree.leaves(fast), jax.tree.leaves(forced)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert np.asarray(fast[0].q).any()  # the predator phase (from step 250) was reached
+
+
+@pytest.mark.parametrize("ties", ["keep", "random"])
+def test_a_proposal_without_draws_is_the_drawn_one_where_none_is_needed(ties):
+    learner, state = one_state({"id": "cooperative_q", "ties": ties})
+    rows = jnp.array([[0.0, 2.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]])
+    state = state.replace(q=state.q.at[:, 1].set(rows))
+    obs, held = jnp.array([1, 1, 1]), jnp.array([3, 0, 2])
+    for holding in (jnp.ones(3, bool), jnp.zeros(3, bool)):
+        need = np.asarray(learner.needs_draw(state, obs, held, holding, jnp.ones(3, bool)))
+        # robot 0 has one best action; robots 1 and 2 tie, which holding settles for them
+        # (held among the best) under "keep" only
+        expect = [False, True, True] if ties == "random" or not holding[0] else [False, False,
+                                                                                  False]
+        np.testing.assert_array_equal(need, expect)
+        plain = np.asarray(learner.propose(state, None, obs, held, holding, draw=False))
+        for seed in range(6):
+            drawn = np.asarray(learner.propose(state, jax.random.key(seed), obs, held, holding))
+            np.testing.assert_array_equal(drawn[~need], plain[~need])
+    assert not learner.needs_draw(state, obs, held, holding, jnp.zeros(3, bool)).any()
+
+
+def test_the_update_where_no_robot_decides_is_the_entries_unchanged():
+    for share in ("rows", "own_pair"):
+        learner, state = one_state({"id": "cooperative_q", "share": share})
+        obs, action = jnp.array([1, 2, 3]), jnp.array([1, 0, 2])
+        entries, delta = learner._update(state, obs, jnp.array([2, 1, 0]),
+                                         jnp.array([1.0, 1.0, 0.0]), action,
+                                         jnp.asarray(STAR, bool), jnp.zeros(3, bool))
+        same, zero = learner._unchanged(state, obs, action)
+        np.testing.assert_array_equal(np.asarray(entries), np.asarray(same))
+        assert float(delta) == float(zero) == 0.0
+
+
 def test_ties_keep_the_held_action_once_decided():
     learner, state = one_state({"id": "cooperative_q"})
     obs = jnp.array([0, 0, 0])  # all-zero rows: every action ties

@@ -92,6 +92,34 @@ def test_hold_rule_keeps_an_action_until_the_state_changes():
     np.testing.assert_array_equal(applied[changed], np.array([0, 0, 0, 3])[changed])
 
 
+def test_only_robots_that_may_decide_take_a_proposal():
+    """``may_decide`` (known before a step) covers every robot whose proposal the step takes:
+    proposals that differ only elsewhere give the same next world. Before the predators
+    appear nobody may decide; once safe places exist, exactly the robots that moved."""
+    env, params = small(max_agents=6, attack_step=5, max_steps=60)
+    _, state = env.reset(jax.random.key(3), params)
+    step, may = jitted_step(env), jax.jit(env.may_decide)
+    key = jax.random.key(4)
+    seen_decisions = 0
+    for t in range(60):
+        key, k1, k2 = jax.random.split(key, 3)
+        a = jax.random.randint(k1, (6,), 0, 4)
+        b = jax.random.randint(k2, (6,), 0, 4)
+        m = may(state, params)
+        if t < 5:
+            assert not np.asarray(m).any()
+        if int(state.seen) > 0:  # places exist: may_decide is exactly "moved"
+            np.testing.assert_array_equal(
+                np.asarray(m), np.asarray(state.active & (state.obs != state.decided_in)))
+        _, next_a, *_ = step(None, state, a, params)
+        _, next_b, *_ = step(None, state, jnp.where(m, a, b), params)
+        for x, y in zip(jax.tree.leaves(next_a), jax.tree.leaves(next_b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        seen_decisions += int(m.sum())
+        state = next_a
+    assert seen_decisions > 0
+
+
 def test_actions_are_clipped_and_shapes_checked():
     env, params = small(predator_speed=0.0)
     state = crafted(env, params)

@@ -339,6 +339,23 @@ class PredatorFlocking(Env):
         on = state.active.astype(jnp.float32)
         return (ax + bx + gx + nx) * on, (ay + by + gy + ny) * on
 
+    def _moved(self, state: PredatorState):
+        """bool[n, *b]: the robot's discrete state (or with ``hold: predator`` its predator
+        part) differs from the one it last decided in."""
+        if self.hold == "predator":  # re-decide only when the predator part changes
+            width = self.neighbour_cap + 1
+            return (state.obs // width) != jnp.floor_divide(state.decided_in, width)
+        return state.obs != state.decided_in
+
+    def may_decide(self, state: PredatorState, params: PredatorParams):
+        """bool[n, *b], known before :meth:`step`: the robots whose proposed action the step
+        may take (a superset of them). Safe places, which a decision needs, appear only
+        once a predator is visible and then stay; with places already there, exactly the
+        robots that moved decide. Learners skip random draws for the others."""
+        had_places = state.seen > 0
+        visible = jnp.any(self.predators_visible(state, params), axis=0)
+        return state.active & jnp.where(had_places, self._moved(state), visible)
+
     # -- step --------------------------------------------------------------------------
 
     def step(self, key, state: PredatorState, actions, params: PredatorParams):
@@ -349,12 +366,7 @@ class PredatorFlocking(Env):
         had_places = state.seen > 0
         state = self._safe_places(state, params)
         places = state.seen > 0
-        if self.hold == "predator":  # re-decide only when the predator part changes
-            width = self.neighbour_cap + 1
-            moved = (state.obs // width) != jnp.floor_divide(state.decided_in, width)
-        else:
-            moved = state.obs != state.decided_in
-        change = moved | (places & ~had_places)
+        change = self._moved(state) | (places & ~had_places)
         take = places & change & state.active
         state = state.replace(action=jnp.where(take, proposed, state.action),
                               decided_in=jnp.where(take, state.obs, state.decided_in))

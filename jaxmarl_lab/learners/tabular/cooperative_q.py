@@ -55,6 +55,7 @@ bits (resume included); docs/predator_flocking.md has the measurements.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Literal
 
 import jax
@@ -198,12 +199,18 @@ class CooperativeQ:
 
     # -- one iteration, split around the env step ----------------------------------------
 
-    def propose(self, state: CooperativeQState, key, obs, held, holding):
+    def propose(self, state: CooperativeQState, key, obs, held, holding, draw: bool = True):
         """Eq. 9 with optional epsilon, for every robot. Ties go to the action the robot
         holds (``holding``: it has decided this episode) when that is among the best (it
-        "keeps moving" until something is better), else uniformly at random."""
+        "keeps moving" until something is better), else uniformly at random.
+
+        ``draw=False`` skips the random draws and takes the first best action: the same
+        proposal wherever :meth:`needs_draw` is false."""
         rows = state.q[jnp.arange(obs.shape[0]), obs]
-        pick = epsilon_greedy_action(key, rows, state.hyper.epsilon).astype(jnp.int32)
+        if draw:
+            pick = epsilon_greedy_action(key, rows, state.hyper.epsilon).astype(jnp.int32)
+        else:
+            pick = jnp.argmax(rows, axis=-1).astype(jnp.int32)
         if state.static.ties == "keep":
             best = rows.max(-1)
             keep = jnp.take_along_axis(rows, held[:, None], axis=-1)[:, 0] >= best
@@ -211,15 +218,29 @@ class CooperativeQ:
             pick = jnp.where(holding & keep & greedy_pick, held, pick)
         return pick
 
-    def learn(self, state: CooperativeQState, obs, next_obs, reward, info, prev_adjacency,
-              active, t, attack_step, connectivity):
-        """Eq. 6-7 for the robots that decided, and the per-step measures (``connectivity``:
-        C(k) of the new neighbour graph, computed by the caller)."""
+    def needs_draw(self, state: CooperativeQState, obs, held, holding, may_decide):
+        """bool[n]: robots whose :meth:`propose` depends on its random draws and counts
+        (``may_decide``, the env's superset of the robots that take their proposal): those
+        that may explore (epsilon > 0) and those with a tie for the best action that the
+        held action does not settle. Elsewhere the proposal is the one best (or the held)
+        action, or is not taken."""
+        rows = state.q[jnp.arange(obs.shape[0]), obs]
+        best = rows.max(-1)
+        tie = jnp.sum(rows >= best[:, None], axis=-1) > 1
+        if state.static.ties == "keep":
+            tie = tie & ~(holding & (jnp.take_along_axis(rows, held[:, None], axis=-1)[:, 0]
+                                     >= best))
+        return may_decide & (tie | (state.hyper.epsilon > 0))
+
+    def _update(self, state: CooperativeQState, obs, next_obs, reward, action, adjacency,
+                deciding):
+        """Eq. 6-7: ``(entries, mean change of the updated ones)``, the entries being every
+        robot's row at ``obs`` (``share: rows``) or its value at ``(obs, action)``, as
+        :meth:`_write` stores them."""
         st, hp = state.static, state.hyper
         n = obs.shape[0]
         agents = jnp.arange(n)
-        action, adjacency = info["action"], info["adjacency"]
-        learning = info["deciding"]
+        learning = deciding
         if st.update_on == "change":
             learning = learning & (next_obs != obs)
         q_sa = state.q[agents, obs, action]
@@ -243,14 +264,41 @@ class CooperativeQ:
             others = total
         blended = hp.w * own + (1.0 - hp.w) * others
         if st.share == "rows":
-            rows = jnp.where(learning[:, None], blended, state.q[agents, obs])
-            q = state.q.at[agents, obs].set(rows)
-            new = rows[agents, action]
+            entries = jnp.where(learning[:, None], blended, state.q[agents, obs])
+            new = entries[agents, action]
         else:
-            new = jnp.where(learning, blended[:, 0], q_sa)
-            q = state.q.at[agents, obs, action].set(new)
+            entries = new = jnp.where(learning, blended[:, 0], q_sa)
         n_learning = jnp.sum(learning)
         delta = jnp.sum(jnp.where(learning, new - q_sa, 0.0)) / jnp.maximum(n_learning, 1)
+        return entries, delta
+
+    @staticmethod
+    def _unchanged(state: CooperativeQState, obs, action):
+        """What :meth:`_update` gives where no robot learns: the entries as they are."""
+        agents = jnp.arange(obs.shape[0])
+        if state.static.share == "rows":
+            return state.q[agents, obs], jnp.float32(0.0)
+        return state.q[agents, obs, action], jnp.float32(0.0)
+
+    @staticmethod
+    def _write(state: CooperativeQState, obs, action, entries):
+        agents = jnp.arange(obs.shape[0])
+        if state.static.share == "rows":
+            return state.q.at[agents, obs].set(entries)
+        return state.q.at[agents, obs, action].set(entries)
+
+    def learn(self, state: CooperativeQState, obs, next_obs, reward, info, prev_adjacency,
+              active, t, attack_step, connectivity, update=None):
+        """Eq. 6-7 for the robots that decided, and the per-step measures (``connectivity``:
+        C(k) of the new neighbour graph, computed by the caller; ``update``: what
+        :meth:`_update` gives, if the caller has it)."""
+        st = state.static
+        action, adjacency = info["action"], info["adjacency"]
+        if update is None:
+            update = self._update(state, obs, next_obs, reward, action, adjacency,
+                                  info["deciding"])
+        entries, delta = update
+        q = self._write(state, obs, action, entries)
         deciding = info["deciding"]
         any_deciding = jnp.any(deciding)
         consensus = jnp.where(any_deciding,
@@ -308,8 +356,17 @@ class CooperativeQ:
             else:
                 key, k_act, k_reset = keys[0], keys[1], keys[2]
             obs = to_runs(world.obs)
-            actions = per_run(self.propose)(learner, k_act, obs, to_runs(world.action),
-                                            to_runs(world.decided_in >= 0))
+            held, holding = to_runs(world.action), to_runs(world.decided_in >= 0)
+            # the random draws (a fifth of a training step) only where a taken proposal
+            # needs them: a real branch on the batched path. No robot decides before the
+            # predators appear, and after a robot's first decision of an episode a tie the
+            # held action does not settle is rare.
+            need = jnp.any(per_run(self.needs_draw)(learner, obs, held, holding,
+                                                    to_runs(env.may_decide(world, params))))
+            actions = jax.lax.cond(
+                need, lambda: per_run(self.propose)(learner, k_act, obs, held, holding),
+                lambda: per_run(functools.partial(self.propose, draw=False))(
+                    learner, k_act, obs, held, holding))
             prev_adjacency = to_runs(world.adjacency)
             t = to_runs(world.t)
             next_obs, world, reward, done, info = env.step(None, world, to_world(actions),
@@ -326,11 +383,20 @@ class CooperativeQ:
             connectivity = jax.lax.cond(
                 needed, lambda: per_run(network.connectivity)(adjacency, active),
                 lambda: jnp.ones(active.shape[:-1], jnp.float32))
+            next_obs, action = to_runs(next_obs), to_runs(info["action"])
+            deciding, reward = to_runs(info["deciding"]), to_runs(reward)
+            # no robot learns before the predators appear (two thirds of an episode): skip
+            # eq. 6-7 there, a real branch on the batched path that returns only the entries
+            # to write (a branch returning the tables would copy them every iteration)
+            update = jax.lax.cond(
+                jnp.any(deciding),
+                lambda: per_run(self._update)(learner, obs, next_obs, reward, action,
+                                              adjacency, deciding),
+                lambda: per_run(self._unchanged)(learner, obs, action))
             learner, measures = per_run(self.learn)(
-                learner, obs, to_runs(next_obs), to_runs(reward),
-                {"action": to_runs(info["action"]), "adjacency": adjacency,
-                 "deciding": to_runs(info["deciding"])},
-                prev_adjacency, active, t, attack, connectivity)
+                learner, obs, next_obs, reward,
+                {"action": action, "adjacency": adjacency, "deciding": deciding},
+                prev_adjacency, active, t, attack, connectivity, update)
             ended = to_runs(done[0])
 
             def close(learner):
