@@ -50,6 +50,11 @@ to float rounding only: XLA sums the pairwise terms in an order that depends on 
 and the batch size, and the flock is chaotic enough to grow a 1e-6 difference into another
 decision within a few hundred iterations. The same config, seed and batch give the same
 bits (resume included); docs/predator_flocking.md has the measurements.
+
+Work nobody reads is skipped by branches on the whole group (``lax.cond``), with the same
+bits: eq. 9's random draws where no robot that the env's ``may_decide`` lets take its
+proposal can explore or has an unsettled tie, and eq. 6-7 where no robot decides (before
+the predators appear). docs/benchmarks.md has what each saves.
 """
 
 from __future__ import annotations
