@@ -268,18 +268,27 @@ def test_enough_cases():
     assert len(CASES) >= 30
 
 
-def test_a_group_size_the_devices_do_not_divide_is_refused(tmp_path):
-    """With 2 host devices (set before jax starts, so in a fresh process), ``run.group_size =
-    3`` cannot split the runs evenly; it is refused before anything is written."""
+@pytest.mark.parametrize("config, overrides, said", [
+    ("gridworld_cq_lambda.yaml", ["run.group_size=3"], "run.group_size = 3"),
+    ("transport_dqn.yaml", ["learner.num_envs=3", "run.shard=envs"], "learner.num_envs = 3"),
+    ("gridworld_cq_lambda.yaml", ["run.group_size=3", "run.shard=none", "run.max_chunks=1"],
+     None),
+])
+def test_what_the_devices_do_not_divide_is_refused(config, overrides, said, tmp_path):
+    """With 2 host devices (set before jax starts, so in a fresh process), a group of 3 runs
+    or 3 episodes a run to split cannot split evenly; it is refused before anything is
+    written. With ``run.shard: none`` nothing is split, and a group of 3 trains."""
     env = {**os.environ, "JAXMARL_HOST_DEVICES": "2", "PYTHONPATH": ROOT}
     env.pop("XLA_FLAGS", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "jaxmarl_lab", "train", str(CONFIGS / "gridworld_cq_lambda.yaml"),
-         "run.group_size=3", f"run.out_dir={tmp_path}/runs", "--quiet"],
+        [sys.executable, "-m", "jaxmarl_lab", "train", str(CONFIGS / config), *overrides,
+         f"run.out_dir={tmp_path}/runs", "--quiet"],
         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=120)
+    if said is None:
+        assert proc.returncode == 0, proc.stderr
+        return
     assert proc.returncode == 2, proc.stderr
     err = proc.stderr
     assert err.startswith("error: ") and err.count("\n") == 1, err
-    assert "run.group_size = 3" in err and "multiple of 2" in err, err
+    assert said in err and "multiple of 2" in err, err
     assert list(tmp_path.iterdir()) == []
-

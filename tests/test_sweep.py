@@ -132,7 +132,9 @@ def test_a_vmapped_deep_point_equals_the_same_point_run_alone(env, tmp_path):
         "learner": {"id": "dqn", "steps_per_chunk": 50, "buffer_size": 500, "batch_size": 16,
                     "learning_starts": 32, "n_episodes": 2 if env["id"] == "transport" else 40,
                     "num_envs": 2, "hidden": [8], "eval_episodes": 2},
-        "run": {"progress": False, "group_size": 1}}))  # alone and grouped: one chunk program
+        # alone and grouped: one chunk program, on one device even where an earlier test of
+        # the process started jax with 2 host devices
+        "run": {"progress": False, "group_size": 1, "shard": "none"}}))
     sweep = load_sweep(sweep_file(tmp_path, base=str(base), seeds=1,
                                   metrics=["best_window_success_rate"],
                                   objective={"metric": "best_window_success_rate"},

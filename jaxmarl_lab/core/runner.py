@@ -246,15 +246,26 @@ CPU_GROUP_BYTES = 1 << 20
 
 
 def check_group_size(cfg: Resolved) -> None:
-    """An explicit ``run.group_size`` must split evenly over the devices: a group the devices
-    do not divide would run on one of them (:func:`place_runs`), a silent slowdown of up to
-    the device count, so it is refused before anything is built or written."""
-    size, devices = cfg.run.group_size, jax.device_count()
-    if size is not None and devices > 1 and size % devices:
+    """What ``run.shard`` splits over this process's devices must split evenly: a group's
+    runs (``runs``) or a run's episodes (``envs``, ``learner.num_envs``) that the devices do
+    not divide would stay on one of them (:func:`~jaxmarl_lab.core.devices.shard_along`), a
+    silent slowdown of up to the device count, so it is refused before anything is built or
+    written. With ``shard: none`` nothing is split, and any group size goes."""
+    devices, shard = jax.local_device_count(), cfg.run.shard
+    if devices == 1:
+        return
+    size = cfg.run.group_size
+    if shard == "runs" and size is not None and size % devices:
         raise ConfigError(
             f"run.group_size = {size} is not allowed: each group's runs are split evenly over "
             f"the {devices} devices, so it must be a multiple of {devices} (or unset, and "
-            "the runner picks one)")
+            "the runner picks one; or run.shard = 'none')")
+    num_envs = getattr(cfg.learner_options, "num_envs", None)
+    if shard == "envs" and num_envs is not None and num_envs % devices:
+        raise ConfigError(
+            f"learner.num_envs = {num_envs} is not allowed with run.shard = 'envs': a run's "
+            f"episodes are split evenly over the {devices} devices, so it must be a multiple "
+            f"of {devices} (or run.shard = 'runs' or 'none')")
 
 
 def group_size(cfg: Resolved, state) -> int:
