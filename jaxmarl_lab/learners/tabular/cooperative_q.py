@@ -224,11 +224,11 @@ class CooperativeQ:
         return pick
 
     def needs_draw(self, state: CooperativeQState, obs, held, holding, may_decide):
-        """bool[n]: robots whose :meth:`propose` depends on its random draws and counts
-        (``may_decide``, the env's superset of the robots that take their proposal): those
-        that may explore (epsilon > 0) and those with a tie for the best action that the
-        held action does not settle. Elsewhere the proposal is the one best (or the held)
-        action, or is not taken."""
+        """bool[n]: robots whose :meth:`propose` both depends on its random draws and may be
+        taken (``may_decide``: the env's superset of the robots whose proposal a step takes):
+        those that may explore (epsilon > 0) and those with a tie for the best action that
+        the held action does not settle. Elsewhere the proposal is the one best (or the
+        held) action, or is not taken."""
         rows = state.q[jnp.arange(obs.shape[0]), obs]
         best = rows.max(-1)
         tie = jnp.sum(rows >= best[:, None], axis=-1) > 1
