@@ -179,7 +179,7 @@ class CooperativeQ:
                      w=jnp.float32(options.w if self.cooperative else 1.0))
 
     def init(self, key, env, params, config, hyper: Hyper | None = None) -> CooperativeQState:
-        for attr in ("num_states", "network_centre", "max_steps"):
+        for attr in ("num_states", "network_centre", "max_steps", "may_decide"):
             if not hasattr(env, attr):
                 raise ConfigError(f"{'cooperative_q' if self.cooperative else 'independent_q'}"
                                   " needs the predator_flocking env")
