@@ -58,6 +58,8 @@ CASES = [
     ("train GRID learner.collaborators=[[2],[]]", ["learner.collaborators[0]", "[2]",
                                                     "indices in 0..1"]),
     ("train GRID learner.collaborators=[[1]]", ["learner.collaborators", "one list per agent"]),
+    ("train GRID 'learner={id: cooperative_q}'", ["cooperative_q",
+                                                   "needs the predator_flocking env"]),
     # -- counts below 1 ---------------------------------------------------------------------
     ("train GRID learner.n_episodes=-5", ["learner.n_episodes", "-5", GE1]),
     ("train GRID run.num_runs=0", ["run.num_runs", "0", GE1]),
