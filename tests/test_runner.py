@@ -104,7 +104,15 @@ def _damage(step_dir, how: str):
             f.write_bytes(bytes(b ^ 0xFF for b in f.read_bytes()))
 
 
-@pytest.mark.parametrize("how", ["metadata", pytest.param("data", marks=pytest.mark.slow)])
+#: tensorstore's reader of damaged data can call back after its event loop closed, and after
+#: pytest has put its own per-test unraisable hook back over the one checkpoint.py installs
+#: for the rest of a CLI process (users never see it); only that traceback is ignored here
+LATE_LOOP_CALLBACK = ("ignore:(?s)Exception ignored in.*Event loop is closed"
+                      ":pytest.PytestUnraisableExceptionWarning")
+
+
+@pytest.mark.parametrize("how", ["metadata", pytest.param(
+    "data", marks=[pytest.mark.slow, pytest.mark.filterwarnings(LATE_LOOP_CALLBACK)])])
 def test_a_damaged_latest_checkpoint_resumes_from_the_newest_readable_one(tiny_cfg, tmp_path,
                                                                           capsys, how):
     """A damaged last checkpoint: the resume warns in one line naming it and its cause,
