@@ -211,17 +211,23 @@ class CooperativeQ:
 
         ``draw=False`` skips the random draws and takes the first best action: the same
         proposal wherever :meth:`needs_draw` is false."""
-        rows = state.q[jnp.arange(obs.shape[0]), obs]
+        rows, best, held_best = self._rows(state, obs, held)
         if draw:
             pick = epsilon_greedy_action(key, rows, state.hyper.epsilon).astype(jnp.int32)
         else:
             pick = jnp.argmax(rows, axis=-1).astype(jnp.int32)
         if state.static.ties == "keep":
-            best = rows.max(-1)
-            keep = jnp.take_along_axis(rows, held[:, None], axis=-1)[:, 0] >= best
             greedy_pick = rows[jnp.arange(obs.shape[0]), pick] >= best
-            pick = jnp.where(holding & keep & greedy_pick, held, pick)
+            pick = jnp.where(holding & held_best & greedy_pick, held, pick)
         return pick
+
+    @staticmethod
+    def _rows(state: CooperativeQState, obs, held):
+        """Every robot's row ``Q_i(s_i, .)``, its best value, and whether the held action
+        is among the best."""
+        rows = state.q[jnp.arange(obs.shape[0]), obs]
+        best = rows.max(-1)
+        return rows, best, jnp.take_along_axis(rows, held[:, None], axis=-1)[:, 0] >= best
 
     def needs_draw(self, state: CooperativeQState, obs, held, holding, may_decide):
         """bool[n]: robots whose :meth:`propose` both depends on its random draws and may be
@@ -229,12 +235,10 @@ class CooperativeQ:
         those that may explore (epsilon > 0) and those with a tie for the best action that
         the held action does not settle. Elsewhere the proposal is the one best (or the
         held) action, or is not taken."""
-        rows = state.q[jnp.arange(obs.shape[0]), obs]
-        best = rows.max(-1)
+        rows, best, held_best = self._rows(state, obs, held)
         tie = jnp.sum(rows >= best[:, None], axis=-1) > 1
         if state.static.ties == "keep":
-            tie = tie & ~(holding & (jnp.take_along_axis(rows, held[:, None], axis=-1)[:, 0]
-                                     >= best))
+            tie = tie & ~(holding & held_best)
         return may_decide & (tie | (state.hyper.epsilon > 0))
 
     def _update(self, state: CooperativeQState, obs, next_obs, reward, action, adjacency,
