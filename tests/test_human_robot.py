@@ -23,6 +23,17 @@ def setup(**options):
     return spec.learner, spec.learner.init(jax.random.PRNGKey(0), env, params, opts), params
 
 
+#: the human's uniforms and the first action's (``_next_trial``'s ``u``)
+TRIAL_U = jnp.array([0.3, 0.6, 0.2, 0.7])
+
+
+def step(learner, state, seed=0):
+    """One ``update`` with the draws of a one-step chunk."""
+    inner, (keys, u) = learner.q.chunk_draws(state.inner, 1)
+    return learner.update(state.replace(inner=inner), keys[0], u[0],
+                          jax.random.uniform(jax.random.PRNGKey(seed), (4,)))
+
+
 def test_success_average_is_eq5_over_the_last_n_trials():
     returns = jnp.array([0.0, 20.0, 0.0, 100.0, 40.0, 0.0])
     assert float(H.success_average(returns, jnp.int32(6), 4)) == pytest.approx(2 / 4)
@@ -39,7 +50,7 @@ def test_the_human_is_called_below_the_threshold_only(threshold, called):
     # four trials done, two of them successful: L_ave = 0.5; the fifth trial is collaboration
     inner = inner.replace(episode=jnp.array([4]),
                           returns=inner.returns.at[0, :4].set(jnp.array([20.0, 0, 60, 0])))
-    new = learner._next_trial(state.replace(inner=inner), jnp.bool_(True))
+    new = learner._next_trial(state.replace(inner=inner), jnp.bool_(True), TRIAL_U)
     assert bool(new.intervened[4]) == called
     assert int(new.process) == (H.ADVISOR if called else H.ROBOT)
     original = np.array([30.0, 1000.0, 1500.0])
@@ -52,13 +63,13 @@ def test_no_call_outside_the_collaboration_stage():
                               window=4, threshold=1.0)
     for done in (2, 8):  # training and testing: L_ave = 0 < 1, yet no call
         inner = state.inner.replace(episode=jnp.array([done]))
-        new = learner._next_trial(state.replace(inner=inner), jnp.bool_(True))
+        new = learner._next_trial(state.replace(inner=inner), jnp.bool_(True), TRIAL_U)
         assert int(new.process) == H.ROBOT and not bool(new.intervened[done])
 
 
 def test_the_advisor_suggests_the_expert_setting_when_skilled_and_stays_in_range():
     _, state, _ = setup(skill=1.0)
-    keys = jax.random.split(jax.random.PRNGKey(3), 4000)
+    keys = jax.random.uniform(jax.random.PRNGKey(3), (4000, 2))
     expert = jax.vmap(lambda k: H.suggest(k, state.advisor))(keys)
     assert np.allclose(np.asarray(expert), [50.0, 1000.0, 1500.0])  # the robot's speed ratio
     novice = np.asarray(jax.vmap(lambda k: H.suggest(k, state.advisor.replace(
@@ -79,13 +90,13 @@ def test_robot_takes_the_entrywise_max_of_its_and_the_advisors_values():
     rng = np.random.default_rng(0)
     mine, advisor = (jnp.asarray(rng.normal(size=(19, 38)), jnp.float32) for _ in range(2))
     state = state.replace(inner=state.inner.replace(q=mine[None]), other=advisor)
-    new, _ = learner.update(state)  # the robot acts
+    new, _ = step(learner, state)  # the robot acts
     np.testing.assert_allclose(learner.robot_table(new), np.maximum(mine, advisor), atol=1e-6)
     np.testing.assert_allclose(new.other, advisor)  # the advisor's table is its own
     # the advisor acts: its table stays, the robot's (stored) becomes the max
     state = state.replace(process=jnp.int32(H.ADVISOR),
                           inner=state.inner.replace(q=advisor[None]), other=mine)
-    new, _ = learner.update(state)
+    new, _ = step(learner, state)
     np.testing.assert_allclose(new.inner.q[0], advisor, atol=1e-6)
     np.testing.assert_allclose(learner.robot_table(new), np.maximum(mine, advisor), atol=1e-6)
 
@@ -96,13 +107,13 @@ def test_the_tables_swap_with_the_process_and_keep_their_values():
     robot = jnp.full((19, 38), 2.0)
     advisor = jnp.full((19, 38), 1.0)
     state = state.replace(inner=state.inner.replace(q=robot[None]), other=advisor)
-    new = learner._next_trial(state, jnp.bool_(True))  # L_ave = 0 < 1: the human is called
+    new = learner._next_trial(state, jnp.bool_(True), TRIAL_U)  # L_ave = 0 < 1: called
     assert int(new.process) == H.ADVISOR
     np.testing.assert_array_equal(new.inner.q[0], advisor)
     np.testing.assert_array_equal(new.other, robot)
     np.testing.assert_array_equal(learner.robot_table(new), robot)
     assert bool(H.jnp.asarray(new.inner.env.action_mask)[0, int(new.inner.action[0])])
-    kept = learner._next_trial(state, jnp.bool_(False))  # no trial ended: nothing changes
+    kept = learner._next_trial(state, jnp.bool_(False), TRIAL_U)  # no trial ended: no change
     np.testing.assert_array_equal(kept.inner.q[0], robot)
     assert int(kept.process) == H.ROBOT
 
@@ -150,7 +161,8 @@ def test_exploration_never_picks_an_action_the_move_rules_forbid(exploration):
     static = learner.init(jax.random.PRNGKey(0), env, env.default_params(), opts).static
     states = jnp.tile(jnp.arange(19), 500)
     rows = jax.random.normal(jax.random.PRNGKey(1), (states.shape[0], 38))
-    actions = learner._select(static, jax.random.PRNGKey(2), rows, hyper,
+    u = jax.random.uniform(jax.random.PRNGKey(2), (states.shape[0], 2))
+    actions = learner._select(static, u, rows, hyper,
                               jnp.zeros(states.shape[0], jnp.int32),
                               learner.valid_actions(env, states))
     mask = np.asarray(env.action_mask)

@@ -12,12 +12,8 @@ from jaxmarl_lab.core.config import validate_model
 from jaxmarl_lab.core.registry import learner_spec, make
 from jaxmarl_lab.core.runner import run_keys
 from jaxmarl_lab.experiments.points import run_points
-from jaxmarl_lab.learners.tabular.coordination import (
-    boltzmann_probs,
-    boltzmann_sample,
-    temperature,
-)
-from jaxmarl_lab.learners.tabular.exploration import uniforms
+from jaxmarl_lab.learners.tabular.coordination import temperature
+from jaxmarl_lab.learners.tabular.exploration import boltzmann_probs, boltzmann_sample, uniforms
 from jaxmarl_lab.learners.tabular.influence_value_q import influence_values
 from jaxmarl_lab.learners.tabular.joint_action_q import expected_values, frequencies
 

@@ -44,7 +44,13 @@ from pydantic import Field
 from jaxmarl_lab.core.config import Options
 from jaxmarl_lab.core.env import AutoReset
 from jaxmarl_lab.core.errors import ConfigError
-from jaxmarl_lab.learners.tabular.exploration import greedy_action, softmax_action, uniforms
+from jaxmarl_lab.learners.tabular.exploration import (
+    boltzmann_probs,
+    boltzmann_sample,
+    greedy_action,
+    softmax_action,
+    uniforms,
+)
 from jaxmarl_lab.metrics.stats import wilson_interval
 
 #: training outcomes are counted in this many equal bins of episodes (learning curves)
@@ -139,41 +145,6 @@ def temperature(hyper: Hyper, episode) -> jax.Array:
     """T = max(T0 * decay^t, T_min) (paper 003 Sec. 5: "T = 0.998^t * 16")."""
     t = jnp.asarray(episode, jnp.float32)
     return jnp.maximum(hyper.temperature * hyper.temperature_decay ** t, hyper.temperature_min)
-
-
-def boltzmann_probs(values: jax.Array, temp) -> jax.Array:
-    """P(a) = exp(v(a) / T) / sum_b exp(v(b) / T) over the last axis (the sampling rule of
-    :func:`~jaxmarl_lab.learners.tabular.exploration.softmax_action`, written out), less the
-    largest v / T in the exponent, as :func:`jax.nn.softmax` does.
-
-    Written column by column over the (static, small) action axis, as is
-    :func:`boltzmann_sample`: the columns' arithmetic fuses into the step's other
-    element-wise work, where the reductions over a 3-5 wide axis were kernels of their own
-    on XLA's CPU backend (library reductions and a reduce-window). That made a
-    coordination-grid Sarsa(lambda) step 1.4x faster (docs/benchmarks.md)."""
-    x = values / jnp.expand_dims(temp, -1)
-    columns = [x[..., a] for a in range(x.shape[-1])]
-    top = functools.reduce(jnp.maximum, columns)
-    weights = [jnp.exp(c - top) for c in columns]
-    total = functools.reduce(jnp.add, weights)
-    return jnp.stack([w / total for w in weights], axis=-1)
-
-
-def boltzmann_sample(u, probs) -> jax.Array:
-    """The action whose cumulative-probability interval holds ``u`` (uniform in [0, 1)), per
-    row of ``probs[..., A]``: the number of partial sums P(0) + ... + P(k), k < A - 1, below
-    ``u``: an exact draw from the Boltzmann distribution (a ``u`` above every partial sum
-    is the last action, also where rounding leaves the sum of all A just below 1).
-
-    Why not :func:`~jaxmarl_lab.learners.tabular.exploration.softmax_action`: its Gumbel
-    trick needs A random numbers per agent; this needs one, and the chunk draws all of them
-    in one call (:func:`~jaxmarl_lab.learners.tabular.exploration.uniforms`)."""
-    action = jnp.zeros(jnp.broadcast_shapes(jnp.shape(u), probs.shape[:-1]), jnp.int32)
-    cdf = None
-    for a in range(probs.shape[-1] - 1):
-        cdf = probs[..., a] if cdf is None else cdf + probs[..., a]
-        action = action + (cdf < u).astype(jnp.int32)
-    return action
 
 
 def q_td(q, s, a, reward, s_next, terminal, gamma):

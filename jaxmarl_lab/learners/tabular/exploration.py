@@ -1,12 +1,22 @@
 """Action selection over table rows ``q[..., A]``: Boltzmann (softmax) and epsilon-greedy.
 
-Each function draws all the noise it needs for every row in one call, so a team of agents
-costs one random draw, not one per agent. Envs whose action set depends on the state (the
-bag-shaking task) pass ``valid: bool[..., A]``; invalid actions are never chosen.
+Two kinds of function. Those that take ``u`` (:func:`boltzmann_sample`,
+:func:`epsilon_greedy_draw`, :func:`select_action`) turn given uniforms into actions: a
+learner draws a whole chunk's uniforms in one call (:func:`uniforms`), which on XLA's CPU
+backend is far cheaper than a key split and a draw at every scan step, and the arithmetic is
+written column by column over the (static) action axis so it fuses with the rest of the step
+(docs/benchmarks.md). Those that take a key (:func:`softmax_action`, :func:`greedy_action`,
+:func:`epsilon_greedy_action`) draw their own noise for every row in one call; they serve
+the cooperative-Q learner and the coordination learners' evaluation, whose published random
+streams they fix.
+
+Envs whose action set depends on the state (the bag-shaking task) pass
+``valid: bool[..., A]``; invalid actions are never chosen.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -28,6 +38,90 @@ def uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     words = threefry_2x32((k1, k2), jnp.arange(math.prod(shape), dtype=jnp.uint32))
     mantissa = (words.reshape(shape) >> 9) | jnp.uint32(0x3F800000)  # 1.m in [1, 2)
     return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
+
+
+def boltzmann_probs(values: jax.Array, temp) -> jax.Array:
+    """P(a) = exp(v(a) / T) / sum_b exp(v(b) / T) over the last axis (Sutton and Barto,
+    eq. 2.11), less the largest v / T in the exponent, as :func:`jax.nn.softmax` does; an
+    action with v = -inf (masked, :func:`mask_invalid`) gets P = 0. ``temp`` broadcasts
+    against ``values[..., 0]``.
+
+    Written column by column over the action axis, as is :func:`boltzmann_sample`: the
+    columns' arithmetic fuses into the step's other element-wise work, where the reductions
+    over a 3-5 wide axis were kernels of their own on XLA's CPU backend (library reductions
+    and a reduce-window). That made a coordination-grid Sarsa(lambda) step 1.4x faster
+    (docs/benchmarks.md)."""
+    x = values / jnp.expand_dims(temp, -1)
+    columns = [x[..., a] for a in range(x.shape[-1])]
+    top = functools.reduce(jnp.maximum, columns)
+    weights = [jnp.exp(c - top) for c in columns]
+    total = functools.reduce(jnp.add, weights)
+    return jnp.stack([w / total for w in weights], axis=-1)
+
+
+def boltzmann_sample(u, probs, valid: jax.Array | None = None) -> jax.Array:
+    """The action whose cumulative-probability interval holds ``u`` (uniform in [0, 1)), per
+    row of ``probs[..., A]``: the number of partial sums P(0) + ... + P(k), k < A - 1, below
+    ``u``: an exact draw from the Boltzmann distribution (a ``u`` above every partial sum
+    is the last action, also where rounding leaves the sum of all A just below 1).
+
+    With ``valid`` (the invalid actions' P being 0), the count also passes the invalid
+    actions before the first valid one (``u = 0`` would stop there) and stops at the last
+    valid one (rounding could carry ``u`` past it); an invalid action in between has an
+    empty interval. Without ``valid`` the count is exactly the one above, so the
+    coordination learners' published stream stays as it is.
+
+    Why not :func:`softmax_action`: its Gumbel trick needs A random numbers per agent; this
+    needs one, and a learner draws a chunk's in one call (:func:`uniforms`)."""
+    n = probs.shape[-1]
+    action = jnp.zeros(jnp.broadcast_shapes(jnp.shape(u), probs.shape[:-1]), jnp.int32)
+    if valid is not None:
+        before_first = _prefix_or([~valid[..., a] for a in range(n)], and_=True)
+        after = _prefix_or([valid[..., a] for a in reversed(range(n))])[::-1]
+    cdf = None
+    for a in range(n - 1):
+        cdf = probs[..., a] if cdf is None else cdf + probs[..., a]
+        past = cdf < u
+        if valid is not None:  # a valid action after a, and u past a or none valid up to a
+            past = (past | before_first[a]) & after[a + 1]
+        action = action + past.astype(jnp.int32)
+    return action
+
+
+def _prefix_or(columns: list, and_: bool = False) -> list:
+    """Running OR (or AND) of boolean columns: element k combines columns 0..k."""
+    out = [columns[0]]
+    for c in columns[1:]:
+        out.append(out[-1] & c if and_ else out[-1] | c)
+    return out
+
+
+def epsilon_greedy_draw(u, q_rows: jax.Array, epsilon, valid: jax.Array | None = None):
+    """Epsilon-greedy from two uniforms per row, ``u[..., 2]``: ``u[..., 0] < epsilon``
+    explores, and ``u[..., 1]`` picks uniformly among the candidates: every valid action
+    when exploring, else the greedy ones (all maxima of the valid values, so ties are
+    broken uniformly). The same distribution as :func:`epsilon_greedy_action`, from 2
+    uniforms per row instead of A + 1."""
+    rows = mask_invalid(q_rows, valid)
+    columns = [rows[..., a] for a in range(rows.shape[-1])]
+    top = functools.reduce(jnp.maximum, columns)
+    explore = u[..., 0] < jnp.asarray(epsilon)
+    candidates = [jnp.where(explore, True if valid is None else valid[..., a], c >= top)
+                  for a, c in enumerate(columns)]
+    return nth_candidate(u[..., 1], candidates)
+
+
+def nth_candidate(u, candidates: list) -> jax.Array:
+    """A uniform pick among the True entries of ``candidates`` (A boolean columns, at least
+    one True per row): the k-th of the m candidates, k = floor(u m), found by counting the
+    columns whose running count of candidates is at most k."""
+    running = [c.astype(jnp.int32) for c in candidates]
+    for a in range(1, len(running)):
+        running[a] = running[a - 1] + running[a]
+    m = running[-1]
+    k = jnp.minimum((u * m.astype(jnp.float32)).astype(jnp.int32), m - 1)
+    return functools.reduce(jnp.add, [(r <= k).astype(jnp.int32) for r in running[:-1]],
+                            jnp.zeros_like(m))
 
 
 def softmax_action(key: jax.Array, q_rows: jax.Array, temperature: jax.Array) -> jax.Array:
@@ -67,9 +161,20 @@ def mask_invalid(q_rows: jax.Array, valid: jax.Array | None) -> jax.Array:
     return q_rows if valid is None else jnp.where(valid, q_rows, -jnp.inf)
 
 
-def select_action(kind: str, key, q_rows, temperature, epsilon, valid=None) -> jax.Array:
+def draws_per_action(kind: str) -> int:
+    """Uniforms :func:`select_action` reads per row."""
     if kind == "softmax":
-        return softmax_action(key, mask_invalid(q_rows, valid), temperature)
+        return 1
     if kind == "epsilon_greedy":
-        return epsilon_greedy_action(key, q_rows, epsilon, valid)
+        return 2
+    raise ValueError(f"unknown exploration {kind!r}")
+
+
+def select_action(kind: str, u, q_rows, temperature, epsilon, valid=None) -> jax.Array:
+    """Softmax or epsilon-greedy from the uniforms ``u[..., draws_per_action(kind)]``."""
+    if kind == "softmax":
+        probs = boltzmann_probs(mask_invalid(q_rows, valid), temperature)
+        return boltzmann_sample(u[..., 0], probs, valid)
+    if kind == "epsilon_greedy":
+        return epsilon_greedy_draw(u, q_rows, epsilon, valid)
     raise ValueError(f"unknown exploration {kind!r}")

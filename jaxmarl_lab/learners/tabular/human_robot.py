@@ -52,6 +52,7 @@ from pydantic import Field, model_validator
 
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_learner
+from jaxmarl_lab.learners.tabular.exploration import uniforms
 from jaxmarl_lab.learners.tabular.q_lambda import QLambda, QLambdaOptions, QLambdaState
 
 ROBOT, ADVISOR = 0, 1
@@ -147,11 +148,12 @@ def success_average(returns: jax.Array, completed: jax.Array, window: int) -> ja
     return jnp.where(recent, success, False).sum() / jnp.maximum(recent.sum(), 1)
 
 
-def suggest(key, advisor: AdvisorHyper) -> jax.Array:
-    """The simulated human's (amplitude, slow speed, fast speed): amplitude and fast speed
-    ``expert + (1 - skill)(U - expert)``, the slow speed in the robot's ratio to the fast
-    (but not below the range)."""
-    uniform = jax.random.uniform(key, (2,), minval=advisor.low, maxval=advisor.high)
+def suggest(u, advisor: AdvisorHyper) -> jax.Array:
+    """The simulated human's (amplitude, slow speed, fast speed) from two uniforms ``u[2]``
+    in [0, 1): amplitude and fast speed ``expert + (1 - skill)(U - expert)``, ``U`` uniform
+    over the human's range, the slow speed in the robot's ratio to the fast (but not below
+    the range)."""
+    uniform = advisor.low + u * (advisor.high - advisor.low)
     amplitude, fast = advisor.expert + (1 - advisor.skill) * (uniform - advisor.expert)
     return jnp.stack([amplitude, jnp.maximum(advisor.slow_ratio * fast, advisor.low[1]), fast])
 
@@ -204,8 +206,11 @@ class HumanRobotCQLambda:
             window=config.window,
         )
 
-    def update(self, state: HumanRobotState):
-        inner, step_metrics = self.q.update(state.inner)
+    def update(self, state: HumanRobotState, env_key, u, u_trial):
+        """One step of the acting process (``env_key`` and ``u`` as in
+        :meth:`QLambda.update`) and, where its trial ended, the next trial's setup from
+        ``u_trial`` (:meth:`_next_trial`)."""
+        inner, step_metrics = self.q.update(state.inner, env_key, u)
         # eq. (4): the robot's values are the max of its own and the advisor's, every step;
         # the robot's table is the acting one or the other one.
         robot_acts = state.process == ROBOT
@@ -214,12 +219,14 @@ class HumanRobotCQLambda:
         inner = inner.replace(q=jnp.where(robot_acts, robot, acting)[None])
         other = jnp.where(robot_acts, state.other, robot)
         ended = inner.episode[0] > state.inner.episode[0]
-        return self._next_trial(state.replace(inner=inner, other=other), ended), step_metrics
+        return (self._next_trial(state.replace(inner=inner, other=other), ended, u_trial),
+                step_metrics)
 
-    def _next_trial(self, state: HumanRobotState, ended):
+    def _next_trial(self, state: HumanRobotState, ended, u):
         """At a trial's end: decide who runs the next trial (eq. 5-6), swap the tables if
-        that is the other process, set its settings and pick its first action. (Computed
-        every step, as a vmapped branch would be, and kept only where a trial ended.)"""
+        that is the other process, set its settings and pick its first action; ``u``: the
+        human's two uniforms (:func:`suggest`), then the first action's. (Computed every
+        step, as a vmapped branch would be, and kept only where a trial ended.)"""
         inner = state.inner
         t = inner.episode[0]  # trials completed = index of the next one
         training, collaboration, _ = state.stages
@@ -229,12 +236,11 @@ class HumanRobotCQLambda:
         process = jnp.where(ended, jnp.where(call, ADVISOR, ROBOT), state.process)
         swap = process != state.process
 
-        k_suggest, k_act, key = jax.random.split(state.key, 3)
-        settings = jnp.where(call, suggest(k_suggest, state.advisor),
+        settings = jnp.where(call, suggest(u[:2], state.advisor),
                              _settings(state.robot_params))
         acting, other = inner.q[0], state.other
         rows = jnp.where(swap, other[inner.obs[0]], acting[inner.obs[0]])
-        first = self.q._select(inner.static, k_act, rows[None], inner.hyper, inner.episode,
+        first = self.q._select(inner.static, u[None, 2:], rows[None], inner.hyper, inner.episode,
                                self.q.valid_actions(inner.env, inner.obs))
         count, other_count = inner.count[0], state.other_count
         if inner.static.learning_rate == "adaptive":  # c(s, a) is per process too
@@ -252,7 +258,6 @@ class HumanRobotCQLambda:
         slot = jnp.minimum(t, state.intervened.shape[0] - 1)
         record = ended & (t < state.intervened.shape[0])
         return state.replace(
-            key=jnp.where(ended, key, state.key),
             inner=inner,
             other=jnp.where(swap, acting, other),
             other_count=other_count,
@@ -269,8 +274,14 @@ class HumanRobotCQLambda:
 
     def train_chunk(self, state: HumanRobotState):
         start = state.inner.episode[0]
-        state, per_step = jax.lax.scan(lambda c, _: self.update(c), state, None,
-                                       length=state.inner.static.steps_per_chunk)
+        inner, (env_keys, u) = self.q.chunk_draws(state.inner)
+        # the trials' draws: 2 for the human's suggestion, then the first action's
+        key, sub = jax.random.split(state.key)
+        u_trial = uniforms(sub, (u.shape[0], 2 + u.shape[-1]))
+        key = jnp.where(self.q.learning(state.inner).any(), key, state.key)
+        state, per_step = jax.lax.scan(lambda c, xs: self.update(c, *xs),
+                                       state.replace(key=key, inner=inner),
+                                       (env_keys, u, u_trial))
         done = state.inner.episode[0]
         last = jnp.clip(done - 1, 0, state.intervened.shape[0] - 1)
         metrics = {

@@ -70,7 +70,12 @@ from jaxmarl_lab.core.env import AutoReset
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_learner
 from jaxmarl_lab.core.spaces import Discrete
-from jaxmarl_lab.learners.tabular.exploration import mask_invalid, select_action
+from jaxmarl_lab.learners.tabular.exploration import (
+    draws_per_action,
+    mask_invalid,
+    select_action,
+    uniforms,
+)
 from jaxmarl_lab.metrics import convergence
 
 
@@ -234,7 +239,8 @@ class QLambda:
         key, k_reset, k_act = jax.random.split(key, 3)
         obs, env_state = env.reset(k_reset, params)
         zeros = jnp.zeros((n, s_count, a_count), jnp.float32)
-        action = self._select(static, k_act, zeros[jnp.arange(n), obs], hyper,
+        u = uniforms(k_act, (n, draws_per_action(static.exploration)))
+        action = self._select(static, u, zeros[jnp.arange(n), obs], hyper,
                               jnp.zeros(n, jnp.int32), self.valid_actions(env, obs))
         unfinished = jnp.zeros((n, config.n_episodes), jnp.float32)  # lengths say which are
         return QLambdaState(
@@ -263,10 +269,11 @@ class QLambda:
         )
 
     @staticmethod
-    def _select(static: Static, key, q_rows, hyper: Hyper, episode, valid=None):
+    def _select(static: Static, u, q_rows, hyper: Hyper, episode, valid=None):
+        """Each row's action from its uniforms ``u[..., draws_per_action]``."""
         temperature = jnp.maximum(hyper.temperature * hyper.temperature_decay ** episode,
                                   hyper.temperature_min)
-        return select_action(static.exploration, key, q_rows, temperature,
+        return select_action(static.exploration, u, q_rows, temperature,
                              hyper.epsilon, valid).astype(jnp.int32)
 
     @staticmethod
@@ -286,14 +293,15 @@ class QLambda:
         """bool[N]: agents that are active and still have episodes to learn."""
         return state.env_state.active & (state.episode < state.static.n_episodes)
 
-    def update(self, state: QLambdaState):
-        """One env step and one CQ(lambda) update of every learning agent."""
+    def update(self, state: QLambdaState, env_key, u):
+        """One env step and one CQ(lambda) update of every learning agent, the env stepped
+        with ``env_key`` and the next actions drawn from ``u[N, draws_per_action]`` (both
+        from :meth:`chunk_draws`)."""
         env, st, hp = state.env, state.static, state.hyper
         agents = jnp.arange(env.num_agents)
         learning = self.learning(state)
-        k_env, k_act, key = jax.random.split(state.key, 3)
         s, a = state.obs, state.action
-        obs, env_state, reward, done, info = env.step(k_env, state.env_state, a,
+        obs, env_state, reward, done, info = env.step(env_key, state.env_state, a,
                                                       state.env_params)
         s_next = info["final_obs"]
         q = state.q
@@ -330,7 +338,7 @@ class QLambda:
 
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
         rows = jnp.where(done[:, None], q_new[agents, obs], next_rows)  # obs = s' if not done
-        action = self._select(st, k_act, rows, hp, state.episode + (done & learning),
+        action = self._select(st, u, rows, hp, state.episode + (done & learning),
                               self.valid_actions(env, obs))
         greedy_next = next_rows[agents, action] >= best_next
         keep = learning & ~done & greedy_next
@@ -354,7 +362,6 @@ class QLambda:
         greedy_optimal = record(state.greedy_optimal, self._greedy_optimal(env, q_new))
 
         new = state.replace(
-            key=key,
             step=state.step + 1,
             env_state=env_state,
             obs=obs,
@@ -376,7 +383,7 @@ class QLambda:
         new = new.replace(**{
             f: jax.tree.map(lambda old, upd: jnp.where(finished, old, upd),
                             getattr(state, f), getattr(new, f))
-            for f in ("key", "step", "env_state", "obs", "action", "episode_length",
+            for f in ("step", "env_state", "obs", "action", "episode_length",
                       "episode_return")
         })
         step_metrics = {
@@ -393,11 +400,27 @@ class QLambda:
             return jnp.zeros(q.shape[0], bool)
         return jax.vmap(check)(q)
 
+    def chunk_draws(self, state: QLambdaState, steps: int | None = None):
+        """``(state, (env keys [steps], uniforms [steps, N, draws_per_action]))``: the
+        random inputs of a chunk's ``steps`` (default ``steps_per_chunk``) steps, drawn in
+        two calls, and the state with its key moved on.
+
+        Why here and not in :meth:`update`: a key split and an A-wide draw per agent at
+        every scan step were most of a bag-shaking step's time (38 actions) on XLA's CPU
+        backend; the uniforms now come two from each Threefry block, 1 (softmax) or 2
+        (epsilon-greedy) per agent and step (docs/benchmarks.md). A finished run keeps its
+        key, so it stands still as it would alone, whatever the rest of its batch needs."""
+        steps = state.static.steps_per_chunk if steps is None else steps
+        key, k_env, k_act = jax.random.split(state.key, 3)
+        draws = draws_per_action(state.static.exploration)
+        u = uniforms(k_act, (steps, state.q.shape[0], draws))
+        key = jnp.where(self.learning(state).any(), key, state.key)
+        return state.replace(key=key), (jax.random.split(k_env, steps), u)
+
     def train_chunk(self, state: QLambdaState):
         start_episode = state.episode
-
-        state, per_step = jax.lax.scan(lambda carry, _: self.update(carry), state, None,
-                                       length=state.static.steps_per_chunk)
+        state, draws = self.chunk_draws(state)
+        state, per_step = jax.lax.scan(lambda carry, xs: self.update(carry, *xs), state, draws)
         steps = per_step["learning_steps"].sum(0)
         last = jnp.clip(state.episode - 1, 0, state.static.n_episodes - 1)
         agents = jnp.arange(state.q.shape[0])

@@ -1,0 +1,102 @@
+"""Action selection from given uniforms: the k-th candidate, epsilon-greedy's frequencies,
+and the Boltzmann draw's handling of masked actions at the edges of [0, 1)."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmarl_lab.learners.tabular.exploration import (
+    boltzmann_probs,
+    boltzmann_sample,
+    epsilon_greedy_draw,
+    mask_invalid,
+    nth_candidate,
+    select_action,
+)
+
+#: the largest float32 uniform below 1
+U_MAX = 1.0 - 2.0 ** -24
+
+
+def test_nth_candidate_is_the_kth_true_column_for_every_pattern():
+    patterns = [p for p in itertools.product([False, True], repeat=5) if any(p)]
+    for pattern in patterns:
+        trues = [a for a, t in enumerate(pattern) if t]
+        m = len(trues)
+        for k in range(m):
+            for u in ((k + 0.5) / m, k / m, np.nextafter(np.float32((k + 1) / m), 0)):
+                columns = [jnp.array([t]) for t in pattern]
+                got = int(nth_candidate(jnp.float32(u), columns)[0])
+                assert got == trues[k], (pattern, k, u)
+        columns = [jnp.array([t]) for t in pattern]
+        assert int(nth_candidate(jnp.float32(U_MAX), columns)[0]) == trues[-1]
+
+
+def _frequencies(actions, size):
+    return np.bincount(np.asarray(actions).ravel(), minlength=size) / np.asarray(actions).size
+
+
+@pytest.mark.parametrize("valid, expected", [
+    # Q = [1, 3, 3, 0]: the two maxima share 1 - eps, every action eps / 4
+    (None, [0.075, 0.425, 0.425, 0.075]),
+    # only actions 1 and 3 allowed: 1 is the greedy one, eps / 2 each when exploring
+    ([False, True, False, True], [0.0, 0.85, 0.0, 0.15]),
+])
+def test_epsilon_greedy_draw_frequencies(valid, expected):
+    n = 200_000
+    u = jax.random.uniform(jax.random.PRNGKey(0), (n, 2))
+    rows = jnp.broadcast_to(jnp.array([1.0, 3.0, 3.0, 0.0]), (n, 4))
+    mask = None if valid is None else jnp.broadcast_to(jnp.array(valid), (n, 4))
+    freq = _frequencies(epsilon_greedy_draw(u, rows, 0.3, mask), 4)
+    sigma = np.sqrt(np.asarray(expected) * (1 - np.asarray(expected)) / n)
+    np.testing.assert_array_less(np.abs(freq - expected), 5 * sigma + 1e-12)
+
+
+def test_epsilon_greedy_draw_explores_below_epsilon_only():
+    rows = jnp.array([[0.0, 5.0, 1.0]] * 4)
+    u = jnp.array([[0.29, 0.0], [0.29, 0.5], [0.29, U_MAX], [0.3, 0.0]])
+    np.testing.assert_array_equal(epsilon_greedy_draw(u, rows, 0.3), [0, 1, 2, 1])
+
+
+def test_boltzmann_draw_never_lands_on_a_masked_action():
+    # masked actions first, between and last, drawn at u = 0, at the largest u and between
+    valid = jnp.array([False, True, False, True, False])
+    values = jnp.array([9.0, 0.0, 9.0, 1.0, 9.0])
+    probs = boltzmann_probs(mask_invalid(values, valid), jnp.float32(1.0))
+    np.testing.assert_array_equal(np.asarray(probs)[[0, 2, 4]], 0.0)
+    p1 = float(probs[1])
+    us = jnp.array([0.0, p1 / 2, p1, np.nextafter(np.float32(p1), 1), 0.9, U_MAX])
+    got = boltzmann_sample(us, jnp.broadcast_to(probs, (6, 5)), jnp.broadcast_to(valid, (6, 5)))
+    np.testing.assert_array_equal(got, [1, 1, 1, 3, 3, 3])
+
+
+def test_boltzmann_draw_with_a_mask_stops_at_the_last_valid_action_despite_rounding():
+    # the partial sums of these probabilities stop short of u: without the mask the draw
+    # would pass the last valid action
+    probs = jnp.array([[0.5, 0.5 - 2.0 ** -23, 0.0]])  # sum 1 - 2^-23
+    u = jnp.array([U_MAX])
+    assert int(boltzmann_sample(u, probs)[0]) == 2
+    assert int(boltzmann_sample(u, probs, jnp.array([[True, True, False]]))[0]) == 1
+
+
+def test_boltzmann_draw_is_unchanged_by_an_all_true_mask():
+    key_u, key_v = jax.random.split(jax.random.PRNGKey(3))
+    u = jax.random.uniform(key_u, (50_000,))
+    probs = boltzmann_probs(jax.random.normal(key_v, (50_000, 4)) * 3, jnp.float32(0.7))
+    np.testing.assert_array_equal(boltzmann_sample(u, probs),
+                                  boltzmann_sample(u, probs, jnp.ones((50_000, 4), bool)))
+
+
+def test_softmax_selection_frequencies_over_the_valid_actions():
+    n = 200_000
+    u = jax.random.uniform(jax.random.PRNGKey(1), (n, 1))
+    valid = jnp.broadcast_to(jnp.array([True, False, True, True]), (n, 4))
+    rows = jnp.broadcast_to(jnp.array([0.0, 5.0, 1.0, 2.0]), (n, 4))
+    freq = _frequencies(select_action("softmax", u, rows, jnp.full(n, 0.5), 0.0, valid), 4)
+    weights = np.exp(np.array([0.0, 0.0, 1.0, 2.0]) / 0.5) * [1, 0, 1, 1]
+    expected = weights / weights.sum()
+    sigma = np.sqrt(expected * (1 - expected) / n)
+    np.testing.assert_array_less(np.abs(freq - expected), 5 * sigma + 1e-12)
