@@ -15,6 +15,7 @@ from jaxmarl_lab.learners.tabular.exploration import (
     mask_invalid,
     nth_candidate,
     select_action,
+    step_uniforms,
 )
 
 #: the largest float32 uniform below 1
@@ -100,3 +101,20 @@ def test_softmax_selection_frequencies_over_the_valid_actions():
     expected = weights / weights.sum()
     sigma = np.sqrt(expected * (1 - expected) / n)
     np.testing.assert_array_less(np.abs(freq - expected), 5 * sigma + 1e-12)
+
+
+def test_step_uniforms_depend_on_the_step_not_on_the_call():
+    key = jax.random.PRNGKey(5)
+    whole = step_uniforms(key, 7, 10, (3, 2))
+    parts = jnp.concatenate([step_uniforms(key, 7, 3, (3, 2)), step_uniforms(key, 10, 7, (3, 2))])
+    np.testing.assert_array_equal(whole, parts)
+    assert not np.array_equal(whole, step_uniforms(jax.random.PRNGKey(6), 7, 10, (3, 2)))
+    # uniform and uncorrelated: within a step (both words of a block), and step to step
+    u = np.asarray(step_uniforms(key, 0, 100_000, (3,)))
+    assert 0.0 <= u.min() and u.max() < 1.0
+    np.testing.assert_allclose(u.mean(0), 0.5, atol=0.005)
+    np.testing.assert_allclose(u.var(0), 1 / 12, atol=0.002)
+    for a, b in ((u[:, 0], u[:, 1]), (u[:, 1], u[:, 2]), (u[:-1, 0], u[1:, 0])):
+        assert abs(np.corrcoef(a, b)[0, 1]) < 0.01
+    hist = np.histogram(u[:, 1], bins=20, range=(0, 1))[0]
+    assert np.abs(hist - 5000).max() < 5 * np.sqrt(5000)

@@ -29,8 +29,8 @@ TRIAL_U = jnp.array([0.3, 0.6, 0.2, 0.7])
 
 def step(learner, state, seed=0):
     """One ``update`` with the draws of a one-step chunk."""
-    inner, (keys, u) = learner.q.chunk_draws(state.inner, 1)
-    return learner.update(state.replace(inner=inner), keys[0], u[0],
+    keys, u = learner.q.chunk_draws(state.inner, 1)
+    return learner.update(state, keys[0], u[0],
                           jax.random.uniform(jax.random.PRNGKey(seed), (4,)))
 
 

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 import jaxmarl_lab
-from jaxmarl_lab.core.config import validate_model
+from jaxmarl_lab.core.config import Resolved, validate_model
 from jaxmarl_lab.core.registry import learner_spec
+from jaxmarl_lab.core.runner import train
 
 W, E = 1, 3
 CORRIDOR = "S..T"  # states 0 1 2 3 in one row; the target is 3 steps east
@@ -24,7 +25,7 @@ def setup(learner_id="q_lambda", num_agents=1, map=CORRIDOR, **options):
 
 def step(learner, state):
     """One ``update`` with the draws of a one-step chunk."""
-    state, (keys, u) = learner.chunk_draws(state, 1)
+    keys, u = learner.chunk_draws(state, 1)
     return learner.update(state, keys[0], u[0])
 
 
@@ -171,3 +172,28 @@ def test_inactive_collaborator_is_not_read():
         state, _ = one_step(state)
     assert float(state.q[0].min()) < 0  # wall hits; the idle robot's zeros did not mask them
     assert float(abs(state.q[1]).max()) == 0.0
+
+
+@pytest.mark.parametrize("learner", [
+    {"id": "cq_lambda", "n_episodes": 3},
+    {"id": "human_robot_cq_lambda", "training_trials": 1, "collaboration_trials": 2,
+     "testing_trials": 1, "threshold": 1.0},
+])
+def test_results_do_not_depend_on_the_chunk_size(learner):
+    """The draws are functions of a run's key and step count alone (``chunk_draws``), so
+    cutting the same runs into other chunks gives the same tables and records."""
+    env = {"id": "gridworld", "num_agents": 2} if learner["id"] == "cq_lambda" else \
+        {"id": "bag_shaking"}
+    finals = []
+    for chunk in (150, 400):
+        cfg = Resolved({"experiment": "t", "env": env,
+                        "learner": {**learner, "steps_per_chunk": chunk},
+                        "run": {"num_runs": 3, "progress": False}})
+        finals.append(train(cfg, quiet=True).state)
+    inner = [getattr(s, "inner", s) for s in finals]
+    assert int(inner[0].episode.min()) == inner[0].static.n_episodes  # all runs finished
+    for field in ("q", "lengths", "returns", "greedy_optimal", "step"):
+        np.testing.assert_array_equal(getattr(inner[0], field), getattr(inner[1], field))
+    if learner["id"] != "cq_lambda":
+        np.testing.assert_array_equal(finals[0].intervened, finals[1].intervened)
+        np.testing.assert_array_equal(finals[0].settings, finals[1].settings)

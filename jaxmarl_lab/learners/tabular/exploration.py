@@ -34,9 +34,34 @@ def uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     keeps both, so it costs half. In a coordination-grid IVQ step, where the draws were a
     third of the time, this and drawing only the numbers the rule reads (2 a step, not 4)
     made the step 1.2x faster (docs/benchmarks.md)."""
+    words = threefry_2x32(_key_words(key), jnp.arange(math.prod(shape), dtype=jnp.uint32))
+    return _floats(words.reshape(shape))
+
+
+def step_uniforms(key: jax.Array, first_step, steps: int, shape: tuple[int, ...]):
+    """float32 uniforms ``[steps, *shape]`` for the steps ``first_step`` ..
+    ``first_step + steps - 1`` of the stream of ``key``: step t's numbers come from the
+    Threefry blocks with counters (t, 0), (t, 1), ... (two numbers a block, as in
+    :func:`uniforms`), so they depend on ``key`` and t alone, not on how a run's steps are
+    cut into chunks."""
+    size = math.prod(shape)
+    blocks = -(-size // 2)
+    t = jnp.asarray(first_step).astype(jnp.uint32) + jnp.arange(steps, dtype=jnp.uint32)
+    hi = jnp.broadcast_to(t[:, None], (steps, blocks)).ravel()
+    lo = jnp.broadcast_to(jnp.arange(blocks, dtype=jnp.uint32), (steps, blocks)).ravel()
+    first, second = jnp.split(threefry_2x32(_key_words(key), jnp.concatenate([hi, lo])), 2)
+    words = jnp.stack([first, second], -1).reshape(steps, 2 * blocks)[:, :size]
+    return _floats(words.reshape((steps, *shape)))
+
+
+def _key_words(key: jax.Array):
     k1, k2 = jax.random.bits(key, (2,), jnp.uint32)
-    words = threefry_2x32((k1, k2), jnp.arange(math.prod(shape), dtype=jnp.uint32))
-    mantissa = (words.reshape(shape) >> 9) | jnp.uint32(0x3F800000)  # 1.m in [1, 2)
+    return k1, k2
+
+
+def _floats(words: jax.Array) -> jax.Array:
+    """uint32 words to float32 in [0, 1): the top 23 bits as the mantissa of 1.m - 1."""
+    mantissa = (words >> 9) | jnp.uint32(0x3F800000)  # 1.m in [1, 2)
     return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
 
 

@@ -52,7 +52,7 @@ from pydantic import Field, model_validator
 
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_learner
-from jaxmarl_lab.learners.tabular.exploration import uniforms
+from jaxmarl_lab.learners.tabular.exploration import step_uniforms
 from jaxmarl_lab.learners.tabular.q_lambda import QLambda, QLambdaOptions, QLambdaState
 
 ROBOT, ADVISOR = 0, 1
@@ -274,13 +274,10 @@ class HumanRobotCQLambda:
 
     def train_chunk(self, state: HumanRobotState):
         start = state.inner.episode[0]
-        inner, (env_keys, u) = self.q.chunk_draws(state.inner)
+        env_keys, u = self.q.chunk_draws(state.inner)
         # the trials' draws: 2 for the human's suggestion, then the first action's
-        key, sub = jax.random.split(state.key)
-        u_trial = uniforms(sub, (u.shape[0], 2 + u.shape[-1]))
-        key = jnp.where(self.q.learning(state.inner).any(), key, state.key)
-        state, per_step = jax.lax.scan(lambda c, xs: self.update(c, *xs),
-                                       state.replace(key=key, inner=inner),
+        u_trial = step_uniforms(state.key, state.inner.step, u.shape[0], (2 + u.shape[-1],))
+        state, per_step = jax.lax.scan(lambda c, xs: self.update(c, *xs), state,
                                        (env_keys, u, u_trial))
         done = state.inner.episode[0]
         last = jnp.clip(done - 1, 0, state.intervened.shape[0] - 1)

@@ -74,6 +74,7 @@ from jaxmarl_lab.learners.tabular.exploration import (
     draws_per_action,
     mask_invalid,
     select_action,
+    step_uniforms,
     uniforms,
 )
 from jaxmarl_lab.metrics import convergence
@@ -401,26 +402,27 @@ class QLambda:
         return jax.vmap(check)(q)
 
     def chunk_draws(self, state: QLambdaState, steps: int | None = None):
-        """``(state, (env keys [steps], uniforms [steps, N, draws_per_action]))``: the
-        random inputs of a chunk's ``steps`` (default ``steps_per_chunk``) steps, drawn in
-        two calls, and the state with its key moved on.
+        """``(env keys [steps], uniforms [steps, N, draws_per_action])``: the random inputs
+        of the next ``steps`` steps (default ``steps_per_chunk``), drawn in two calls.
 
         Why here and not in :meth:`update`: a key split and an A-wide draw per agent at
         every scan step were most of a bag-shaking step's time (38 actions) on XLA's CPU
         backend; the uniforms now come two from each Threefry block, 1 (softmax) or 2
-        (epsilon-greedy) per agent and step (docs/benchmarks.md). A finished run keeps its
-        key, so it stands still as it would alone, whatever the rest of its batch needs."""
+        (epsilon-greedy) per agent and step (docs/benchmarks.md). Both are functions of the
+        run's key and its step count alone (:func:`step_uniforms`, ``fold_in``), so a run's
+        results do not depend on the chunk size, and a finished run, whose step count
+        stands still, stands still."""
         steps = state.static.steps_per_chunk if steps is None else steps
-        key, k_env, k_act = jax.random.split(state.key, 3)
-        draws = draws_per_action(state.static.exploration)
-        u = uniforms(k_act, (steps, state.q.shape[0], draws))
-        key = jnp.where(self.learning(state).any(), key, state.key)
-        return state.replace(key=key), (jax.random.split(k_env, steps), u)
+        k_env, k_act = jax.random.split(state.key)
+        shape = (state.q.shape[0], draws_per_action(state.static.exploration))
+        t = state.step.astype(jnp.uint32) + jnp.arange(steps, dtype=jnp.uint32)
+        env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k_env, t)
+        return env_keys, step_uniforms(k_act, state.step, steps, shape)
 
     def train_chunk(self, state: QLambdaState):
         start_episode = state.episode
-        state, draws = self.chunk_draws(state)
-        state, per_step = jax.lax.scan(lambda carry, xs: self.update(carry, *xs), state, draws)
+        state, per_step = jax.lax.scan(lambda carry, xs: self.update(carry, *xs), state,
+                                       self.chunk_draws(state))
         steps = per_step["learning_steps"].sum(0)
         last = jnp.clip(state.episode - 1, 0, state.static.n_episodes - 1)
         agents = jnp.arange(state.q.shape[0])
