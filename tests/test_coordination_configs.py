@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from conftest import config
 
@@ -62,3 +63,22 @@ def test_reproduce_influence_value_games_smoke(tmp_path):
     assert len(summary["penalty"]) == 3 * 3 * 6 and len(summary["grid"]) == 5 * 5
     assert "near to 0.7" in (out / "report.md").read_text() or "near 0.7" in (
         out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("name, episodes", [("climbing_game_ivq.yaml", 150),
+                                            ("coordination_grid_sarsa_lambda.yaml", 30)])
+def test_results_do_not_depend_on_the_chunk_size(name, episodes):
+    """A chunk's draws are functions of a run's key and step count alone, so the same runs
+    cut into other chunks learn the same tables and evaluate alike."""
+    finals = []
+    for chunk in (40, 70):
+        cfg = config(name, learner={"n_episodes": episodes, "steps_per_chunk": chunk,
+                                    "eval_episodes": 20},
+                     run={"num_runs": 3, "progress": False})
+        finals.append(train(cfg, quiet=True).state)
+    a, b = finals
+    assert int(a.episode.min()) == episodes
+    for field in ("q", "counts", "trace", "curve", "curve_steps", "step"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    learner = cfg.learner_spec.learner
+    assert learner.summarize(a) == learner.summarize(b)  # the evaluation episodes too

@@ -103,18 +103,35 @@ def test_softmax_selection_frequencies_over_the_valid_actions():
     np.testing.assert_array_less(np.abs(freq - expected), 5 * sigma + 1e-12)
 
 
+def test_step_uniforms_are_uniform_independent_and_fixed_by_the_key():
+    """Both words of a Threefry block are used, so check what could break with that: range
+    and resolution, the first two moments, a 20-bin histogram, and no correlation between
+    neighbours, across a step's pair (the two words of one block), or between steps far
+    apart."""
+    n = 200_000
+    u = np.asarray(step_uniforms(jax.random.PRNGKey(5), 0, n // 2, (2,)))
+    assert u.dtype == np.float32 and u.shape == (n // 2, 2)
+    assert u.min() >= 0.0 and u.max() < 1.0
+    np.testing.assert_array_equal(u * 2**23, np.round(u * 2**23))  # multiples of 2^-23
+    flat = u.ravel()
+    assert abs(flat.mean() - 0.5) < 4 * np.sqrt(1 / 12 / n)
+    assert abs(flat.var() - 1 / 12) < 0.002
+    counts = np.bincount((flat * 20).astype(int), minlength=20)
+    chi2 = ((counts - n / 20) ** 2 / (n / 20)).sum()
+    assert chi2 < 45  # 19 degrees of freedom: p ~ 0.001
+    limit = 4 / np.sqrt(n // 2)
+    for x, y in ((u[:, 0], u[:, 1]), (flat[:-1], flat[1:]), (flat[: n // 2], flat[n // 2:])):
+        assert abs(np.corrcoef(x, y)[0, 1]) < limit
+    other = np.asarray(step_uniforms(jax.random.PRNGKey(6), 0, n // 2, (2,)))
+    assert abs(np.corrcoef(flat, other.ravel())[0, 1]) < limit
+    assert step_uniforms(jax.random.PRNGKey(5), 0, 4, (3,)).shape == (4, 3)  # odd sizes too
+
+
 def test_step_uniforms_depend_on_the_step_not_on_the_call():
     key = jax.random.PRNGKey(5)
     whole = step_uniforms(key, 7, 10, (3, 2))
     parts = jnp.concatenate([step_uniforms(key, 7, 3, (3, 2)), step_uniforms(key, 10, 7, (3, 2))])
     np.testing.assert_array_equal(whole, parts)
-    assert not np.array_equal(whole, step_uniforms(jax.random.PRNGKey(6), 7, 10, (3, 2)))
-    # uniform and uncorrelated: within a step (both words of a block), and step to step
-    u = np.asarray(step_uniforms(key, 0, 100_000, (3,)))
-    assert 0.0 <= u.min() and u.max() < 1.0
-    np.testing.assert_allclose(u.mean(0), 0.5, atol=0.005)
-    np.testing.assert_allclose(u.var(0), 1 / 12, atol=0.002)
-    for a, b in ((u[:, 0], u[:, 1]), (u[:, 1], u[:, 2]), (u[:-1, 0], u[1:, 0])):
-        assert abs(np.corrcoef(a, b)[0, 1]) < 0.01
-    hist = np.histogram(u[:, 1], bins=20, range=(0, 1))[0]
-    assert np.abs(hist - 5000).max() < 5 * np.sqrt(5000)
+    # an odd number a step: the same first numbers as with one more (the block's 2nd unused)
+    np.testing.assert_array_equal(step_uniforms(key, 7, 10, (5,)),
+                                  whole.reshape(10, 6)[:, :5])

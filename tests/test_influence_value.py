@@ -13,7 +13,7 @@ from jaxmarl_lab.core.registry import learner_spec, make
 from jaxmarl_lab.core.runner import run_keys
 from jaxmarl_lab.experiments.points import run_points
 from jaxmarl_lab.learners.tabular.coordination import temperature
-from jaxmarl_lab.learners.tabular.exploration import boltzmann_probs, boltzmann_sample, uniforms
+from jaxmarl_lab.learners.tabular.exploration import boltzmann_probs, boltzmann_sample
 from jaxmarl_lab.learners.tabular.influence_value_q import influence_values
 from jaxmarl_lab.learners.tabular.joint_action_q import expected_values, frequencies
 
@@ -36,31 +36,6 @@ def test_boltzmann_probabilities_and_empirical_frequencies_at_given_t():
         probs = jnp.broadcast_to(boltzmann_probs(values, jnp.float32(temp)), (200_000, 3))
         freq = np.bincount(np.asarray(boltzmann_sample(u, probs)), minlength=3) / 200_000
         np.testing.assert_allclose(freq, expected, atol=0.004)  # ~4 standard errors
-
-
-def test_the_uniforms_are_uniform_independent_and_fixed_by_the_key():
-    """Both words of a Threefry block are used, so check what could break with that: range
-    and resolution, the first two moments, a 20-bin histogram, and no correlation between
-    neighbours, across a step's pair, or between the two halves of the counters (the two
-    words of one block)."""
-    n = 200_000
-    u = np.asarray(uniforms(jax.random.PRNGKey(5), (n // 2, 2)))
-    assert u.dtype == np.float32 and u.shape == (n // 2, 2)
-    assert u.min() >= 0.0 and u.max() < 1.0
-    np.testing.assert_array_equal(u * 2**23, np.round(u * 2**23))  # multiples of 2^-23
-    flat = u.ravel()
-    assert abs(flat.mean() - 0.5) < 4 * np.sqrt(1 / 12 / n)
-    assert abs(flat.var() - 1 / 12) < 0.002
-    counts = np.bincount((flat * 20).astype(int), minlength=20)
-    chi2 = ((counts - n / 20) ** 2 / (n / 20)).sum()
-    assert chi2 < 45  # 19 degrees of freedom: p ~ 0.001
-    limit = 4 / np.sqrt(n // 2)
-    for x, y in ((u[:, 0], u[:, 1]), (flat[:-1], flat[1:]), (flat[: n // 2], flat[n // 2:])):
-        assert abs(np.corrcoef(x, y)[0, 1]) < limit
-    np.testing.assert_array_equal(uniforms(jax.random.PRNGKey(5), (n // 2, 2)), u)
-    other = np.asarray(uniforms(jax.random.PRNGKey(6), (n // 2, 2)))
-    assert abs(np.corrcoef(flat, other.ravel())[0, 1]) < limit
-    assert uniforms(jax.random.PRNGKey(5), (3,)).shape == (3,)  # odd sizes too
 
 
 def test_temperature_schedule_is_t0_decay_to_the_t_with_a_floor():

@@ -49,7 +49,7 @@ from jaxmarl_lab.learners.tabular.exploration import (
     boltzmann_sample,
     greedy_action,
     softmax_action,
-    uniforms,
+    step_uniforms,
 )
 from jaxmarl_lab.metrics.stats import wilson_interval
 
@@ -292,20 +292,17 @@ class CoordinationLearner:
 
     def train_chunk(self, state: CoordinationState):
         start = state.episode
-        key, sub = jax.random.split(state.key)
         # the actions' draws and, Sarsa, the next actions' (only what the rule reads: the
-        # draws were a third of an IVQ step on the coordination grid)
+        # draws were a third of an IVQ step on the coordination grid), as functions of the
+        # run's key and step count: the results do not depend on the chunk size, and a
+        # finished run (its step count stands still) keeps its key for its evaluation
         draws = 4 if self.rule.on_policy else 2
-        noise = uniforms(sub, (state.static.steps_per_chunk, draws))
-        # a finished run keeps its key, so its evaluation does not depend on how many chunks
-        # the other runs of its batch still needed
-        key = jnp.where(state.episode < state.static.n_episodes, key, state.key)
+        noise = step_uniforms(state.key, state.step, state.static.steps_per_chunk, (draws,))
         # per-step metrics are summed in the carry: stacking them would cost more memory
         # than the tables of a matrix game
         zeros = {"abs_td": jnp.zeros(2), "steps": jnp.int32(0), "ended": jnp.int32(0),
                  "optimal": jnp.int32(0)}
-        (state, sums), _ = jax.lax.scan(self._scan_step, (state.replace(key=key), zeros),
-                                        noise)
+        (state, sums), _ = jax.lax.scan(self._scan_step, (state, zeros), noise)
         return state, {
             "episodes": state.episode,
             "episodes_in_chunk": state.episode - start,

@@ -2,7 +2,7 @@
 
 Two kinds of function. Those that take ``u`` (:func:`boltzmann_sample`,
 :func:`epsilon_greedy_draw`, :func:`select_action`) turn given uniforms into actions: a
-learner draws a whole chunk's uniforms in one call (:func:`uniforms`), which on XLA's CPU
+learner draws a whole chunk's uniforms in one call (:func:`step_uniforms`), which on XLA's CPU
 backend is far cheaper than a key split and a draw at every scan step, and the arithmetic is
 written column by column over the (static) action axis so it fuses with the rest of the step
 (docs/benchmarks.md). Those that take a key (:func:`softmax_action`, :func:`greedy_action`,
@@ -24,45 +24,32 @@ import jax.numpy as jnp
 from jax.extend.random import threefry_2x32
 
 
-def uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
-    """float32 uniforms in [0, 1) of ``shape``, two from each block of the Threefry-2x32
-    hash (``jax.extend.random.threefry_2x32`` over the counters 0 .. size - 1, keyed by two
-    words drawn from ``key``), mapped to floats as :func:`jax.random.uniform` maps its bits.
-
-    Why not :func:`jax.random.uniform`: with jax's partitionable Threefry (the default since
-    jax 0.5) it hashes one block per number and keeps the XOR of the block's two words; this
-    keeps both, so it costs half. In a coordination-grid IVQ step, where the draws were a
-    third of the time, this and drawing only the numbers the rule reads (2 a step, not 4)
-    made the step 1.2x faster (docs/benchmarks.md)."""
-    words = threefry_2x32(_key_words(key), jnp.arange(math.prod(shape), dtype=jnp.uint32))
-    return _floats(words.reshape(shape))
-
-
 def step_uniforms(key: jax.Array, first_step, steps: int, shape: tuple[int, ...]):
-    """float32 uniforms ``[steps, *shape]`` for the steps ``first_step`` ..
-    ``first_step + steps - 1`` of the stream of ``key``: step t's numbers come from the
-    Threefry blocks with counters (t, 0), (t, 1), ... (two numbers a block, as in
-    :func:`uniforms`), so they depend on ``key`` and t alone, not on how a run's steps are
-    cut into chunks."""
+    """float32 uniforms in [0, 1), ``[steps, *shape]``, for the steps ``first_step`` ..
+    ``first_step + steps - 1`` of the stream of ``key``: step t's numbers are the two words
+    of each Threefry-2x32 block at the counters (t, 0), (t, 1), ...
+    (``jax.extend.random.threefry_2x32``, keyed by two words drawn from ``key``), mapped to
+    floats as :func:`jax.random.uniform` maps its bits. They depend on ``key`` and t alone,
+    so a learner's results do not depend on how its steps are cut into chunks.
+
+    Why not :func:`jax.random.uniform` at every step: with jax's partitionable Threefry (the
+    default since jax 0.5) it hashes one block per number and keeps the XOR of the block's
+    two words; this keeps both, so it costs half, and a chunk draws all its steps' numbers
+    in one call instead of splitting a key at every scan step. In a coordination-grid IVQ
+    step, where the draws were a third of the time, this and drawing only the numbers the
+    rule reads (2 a step, not 4) made the step 1.2x faster; the Q(lambda) learners gained
+    1.2-1.5x (docs/benchmarks.md)."""
     size = math.prod(shape)
     blocks = -(-size // 2)
     t = jnp.asarray(first_step).astype(jnp.uint32) + jnp.arange(steps, dtype=jnp.uint32)
     hi = jnp.broadcast_to(t[:, None], (steps, blocks)).ravel()
     lo = jnp.broadcast_to(jnp.arange(blocks, dtype=jnp.uint32), (steps, blocks)).ravel()
-    first, second = jnp.split(threefry_2x32(_key_words(key), jnp.concatenate([hi, lo])), 2)
-    words = jnp.stack([first, second], -1).reshape(steps, 2 * blocks)[:, :size]
-    return _floats(words.reshape((steps, *shape)))
-
-
-def _key_words(key: jax.Array):
     k1, k2 = jax.random.bits(key, (2,), jnp.uint32)
-    return k1, k2
-
-
-def _floats(words: jax.Array) -> jax.Array:
-    """uint32 words to float32 in [0, 1): the top 23 bits as the mantissa of 1.m - 1."""
-    mantissa = (words >> 9) | jnp.uint32(0x3F800000)  # 1.m in [1, 2)
-    return jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
+    first, second = jnp.split(threefry_2x32((k1, k2), jnp.concatenate([hi, lo])), 2)
+    words = jnp.stack([first, second], -1).reshape(steps, 2 * blocks)[:, :size]
+    mantissa = (words >> 9) | jnp.uint32(0x3F800000)  # 1.m in [1, 2), m the top 23 bits
+    floats = jax.lax.bitcast_convert_type(mantissa, jnp.float32) - 1.0
+    return floats.reshape((steps, *shape))
 
 
 def boltzmann_probs(values: jax.Array, temp) -> jax.Array:
@@ -97,7 +84,7 @@ def boltzmann_sample(u, probs, valid: jax.Array | None = None) -> jax.Array:
     coordination learners' published stream stays as it is.
 
     Why not :func:`softmax_action`: its Gumbel trick needs A random numbers per agent; this
-    needs one, and a learner draws a chunk's in one call (:func:`uniforms`)."""
+    needs one, and a learner draws a chunk's in one call (:func:`step_uniforms`)."""
     n = probs.shape[-1]
     action = jnp.zeros(jnp.broadcast_shapes(jnp.shape(u), probs.shape[:-1]), jnp.int32)
     if valid is not None:

@@ -75,7 +75,6 @@ from jaxmarl_lab.learners.tabular.exploration import (
     mask_invalid,
     select_action,
     step_uniforms,
-    uniforms,
 )
 from jaxmarl_lab.metrics import convergence
 
@@ -240,7 +239,7 @@ class QLambda:
         key, k_reset, k_act = jax.random.split(key, 3)
         obs, env_state = env.reset(k_reset, params)
         zeros = jnp.zeros((n, s_count, a_count), jnp.float32)
-        u = uniforms(k_act, (n, draws_per_action(static.exploration)))
+        u = jax.random.uniform(k_act, (n, draws_per_action(static.exploration)))
         action = self._select(static, u, zeros[jnp.arange(n), obs], hyper,
                               jnp.zeros(n, jnp.int32), self.valid_actions(env, obs))
         unfinished = jnp.zeros((n, config.n_episodes), jnp.float32)  # lengths say which are
