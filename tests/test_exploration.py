@@ -18,8 +18,8 @@ from jaxmarl_lab.learners.tabular.exploration import (
     step_uniforms,
 )
 
-#: the largest float32 uniform below 1
-U_MAX = 1.0 - 2.0 ** -24
+#: the largest uniform the draws give (1.m - 1 with a 23-bit m)
+U_MAX = 1.0 - 2.0 ** -23
 
 
 def test_nth_candidate_is_the_kth_true_column_for_every_pattern():
@@ -75,20 +75,30 @@ def test_boltzmann_draw_never_lands_on_a_masked_action():
 
 
 def test_boltzmann_draw_with_a_mask_stops_at_the_last_valid_action_despite_rounding():
-    # the partial sums of these probabilities stop short of u: without the mask the draw
-    # would pass the last valid action
-    probs = jnp.array([[0.5, 0.5 - 2.0 ** -23, 0.0]])  # sum 1 - 2^-23
+    # the partial sums of these probabilities stop short of the largest u: without the mask
+    # the draw would pass the last valid action
+    probs = jnp.array([[0.5, 0.5 - 2.0 ** -22, 0.0]])  # sum 1 - 2^-22 < U_MAX
     u = jnp.array([U_MAX])
     assert int(boltzmann_sample(u, probs)[0]) == 2
     assert int(boltzmann_sample(u, probs, jnp.array([[True, True, False]]))[0]) == 1
 
 
-def test_boltzmann_draw_is_unchanged_by_an_all_true_mask():
+def test_boltzmann_draw_counts_sequential_partial_sums_and_an_all_true_mask_keeps_it():
     key_u, key_v = jax.random.split(jax.random.PRNGKey(3))
     u = jax.random.uniform(key_u, (50_000,))
     probs = boltzmann_probs(jax.random.normal(key_v, (50_000, 4)) * 3, jnp.float32(0.7))
-    np.testing.assert_array_equal(boltzmann_sample(u, probs),
-                                  boltzmann_sample(u, probs, jnp.ones((50_000, 4), bool)))
+    drawn = np.asarray(boltzmann_sample(u, probs))
+    # the reference: float32 partial sums added left to right, those below u counted
+    cdf = np.cumsum(np.asarray(probs, np.float32), axis=-1, dtype=np.float32)[:, :-1]
+    np.testing.assert_array_equal(drawn, (cdf < np.asarray(u)[:, None]).sum(-1))
+    np.testing.assert_array_equal(drawn, boltzmann_sample(u, probs, jnp.ones((50_000, 4), bool)))
+
+
+def test_masked_boltzmann_draw_passes_leading_actions_whose_probability_underflowed():
+    probs = jnp.array([[0.0, 0.0, 1.0, 0.0]])  # a valid action 1 with P = 0 (underflow)
+    valid = jnp.array([[False, True, True, True]])
+    assert int(boltzmann_sample(jnp.array([0.0]), probs, valid)[0]) == 2
+    assert int(boltzmann_sample(jnp.array([U_MAX]), probs, valid)[0]) == 2
 
 
 def test_softmax_selection_frequencies_over_the_valid_actions():
@@ -122,6 +132,7 @@ def test_step_uniforms_are_uniform_independent_and_fixed_by_the_key():
     limit = 4 / np.sqrt(n // 2)
     for x, y in ((u[:, 0], u[:, 1]), (flat[:-1], flat[1:]), (flat[: n // 2], flat[n // 2:])):
         assert abs(np.corrcoef(x, y)[0, 1]) < limit
+    np.testing.assert_array_equal(step_uniforms(jax.random.PRNGKey(5), 0, n // 2, (2,)), u)
     other = np.asarray(step_uniforms(jax.random.PRNGKey(6), 0, n // 2, (2,)))
     assert abs(np.corrcoef(flat, other.ravel())[0, 1]) < limit
     assert step_uniforms(jax.random.PRNGKey(5), 0, 4, (3,)).shape == (4, 3)  # odd sizes too

@@ -227,7 +227,7 @@ def climbing_optimal_share(learner_id, beta, runs=512):
 @pytest.mark.slow
 def test_influence_raises_the_climbing_optimum_over_iq_when_strong():
     """The opinion term pushes towards (a0, b0): with beta = 2 IVQ reaches it clearly more
-    often than IQ (about 0.24 vs 0.10 with 1024 runs); the difference must exceed three
+    often than IQ (about 0.28 vs 0.10 with 1024 runs); the difference must exceed three
     standard errors."""
     p_iq, n = climbing_optimal_share("iq", 0.0)
     p_ivq, _ = climbing_optimal_share("ivq", 2.0)

@@ -159,7 +159,7 @@ def test_matches_a_plain_reference_implementation(options):
         state, learner, 600, gamma=0.9, lam=0.5, alpha0=options.get("alpha0", 0.95),
         adaptive=options["learning_rate"] == "adaptive", count_mode=options["count"],
         traces=options["traces"])
-    assert int(state.episode.max()) >= 2  # the comparison crossed episode ends
+    assert int(state.episode.min()) >= 2  # the comparison crossed episode ends
     np.testing.assert_allclose(np.asarray(state.q), q_ref, atol=2e-5)
 
 

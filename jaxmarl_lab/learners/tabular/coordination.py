@@ -241,7 +241,8 @@ class CoordinationLearner:
 
         ``u``: uniform numbers for this step's draws, the two agents' actions and, for an
         on-policy rule, their next actions (the chunk draws them all at once).
-        The envs are deterministic, so the step's key is never split (XLA drops it)."""
+        The env gets ``fold_in(key, step)``: a fresh key each step for an env that draws
+        (the matrix games and the grid are deterministic, so XLA drops it)."""
         env, st, hp, rule = state.env, state.static, state.hyper, self.rule
         s = self.states(env, st, state.obs)
         temp = temperature(hp, state.episode)
@@ -250,8 +251,8 @@ class CoordinationLearner:
         a = boltzmann_sample(u[:2], probs)
         if rule.on_policy:  # mid-episode, the a' drawn at the last step
             a = jnp.where(state.has_next, state.next_action, a)
-        obs, env_state, reward, done, info = env.step(state.key, state.env_state, a,
-                                                      state.env_params)
+        obs, env_state, reward, done, info = env.step(
+            jax.random.fold_in(state.key, state.step), state.env_state, a, state.env_params)
         s_next = self.states(env, st, info["final_obs"])
         terminal = info["terminated"]
         if rule.on_policy:  # a' from the pre-update policy at s' (Sutton and Barto Fig. 7.11)
@@ -295,7 +296,7 @@ class CoordinationLearner:
         # the actions' draws and, Sarsa, the next actions' (only what the rule reads: the
         # draws were a third of an IVQ step on the coordination grid), as functions of the
         # run's key and step count: the results do not depend on the chunk size, and a
-        # finished run (its step count stands still) keeps its key for its evaluation
+        # finished run's step count, and with it everything else, stands still
         draws = 4 if self.rule.on_policy else 2
         noise = step_uniforms(state.key, state.step, state.static.steps_per_chunk, (draws,))
         # per-step metrics are summed in the carry: stacking them would cost more memory

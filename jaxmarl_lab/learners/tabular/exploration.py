@@ -77,35 +77,29 @@ def boltzmann_sample(u, probs, valid: jax.Array | None = None) -> jax.Array:
     ``u``: an exact draw from the Boltzmann distribution (a ``u`` above every partial sum
     is the last action, also where rounding leaves the sum of all A just below 1).
 
-    With ``valid`` (the invalid actions' P being 0), the count also passes the invalid
-    actions before the first valid one (``u = 0`` would stop there) and stops at the last
-    valid one (rounding could carry ``u`` past it); an invalid action in between has an
-    empty interval. Without ``valid`` the count is exactly the one above, so the
-    coordination learners' published stream stays as it is.
+    With ``valid`` (the invalid actions' P being 0), the count also passes every partial
+    sum that is 0 (the invalid, or underflowed, actions before the first with P > 0, where
+    ``u = 0`` would stop) and stops at the last valid action (rounding could carry ``u``
+    past it); an action with P = 0 in between has an empty interval. Without ``valid`` the
+    count is the one above (and can, at ``u = 0``, draw a first action whose P underflowed
+    to 0: a chance of 2^-23, kept so as not to move the coordination learners' stream).
 
     Why not :func:`softmax_action`: its Gumbel trick needs A random numbers per agent; this
     needs one, and a learner draws a chunk's in one call (:func:`step_uniforms`)."""
     n = probs.shape[-1]
     action = jnp.zeros(jnp.broadcast_shapes(jnp.shape(u), probs.shape[:-1]), jnp.int32)
-    if valid is not None:
-        before_first = _prefix_or([~valid[..., a] for a in range(n)], and_=True)
-        after = _prefix_or([valid[..., a] for a in reversed(range(n))])[::-1]
+    if valid is not None:  # after[a]: a valid action at a or later
+        after = [valid[..., n - 1]]
+        for a in range(n - 2, -1, -1):
+            after.insert(0, after[0] | valid[..., a])
     cdf = None
     for a in range(n - 1):
         cdf = probs[..., a] if cdf is None else cdf + probs[..., a]
         past = cdf < u
-        if valid is not None:  # a valid action after a, and u past a or none valid up to a
-            past = (past | before_first[a]) & after[a + 1]
+        if valid is not None:
+            past = (past | (cdf == 0)) & after[a + 1]
         action = action + past.astype(jnp.int32)
     return action
-
-
-def _prefix_or(columns: list, and_: bool = False) -> list:
-    """Running OR (or AND) of boolean columns: element k combines columns 0..k."""
-    out = [columns[0]]
-    for c in columns[1:]:
-        out.append(out[-1] & c if and_ else out[-1] | c)
-    return out
 
 
 def epsilon_greedy_draw(u, q_rows: jax.Array, epsilon, valid: jax.Array | None = None):
