@@ -207,6 +207,8 @@ def action_values(space, kind: str):
     edges = [np.nan, np.inf, -np.inf, 1e30, -1e30, float(INT32.min), float(INT32.max)]
     if isinstance(space, Discrete):
         edges += [-1.0, float(space.n), space.n - 0.5, -0.5]
+    # as float32 values: 1e30 and int32's max are not, and newer hypothesis (6.177) refuses them
+    edges = [float(np.float32(x)) for x in edges]
     return st.one_of(st.sampled_from(edges),
                      st.floats(width=32, allow_nan=True, allow_infinity=True))
 
