@@ -88,7 +88,8 @@ def test_robot_takes_the_entrywise_max_of_its_and_the_advisors_values():
     # alpha = 0 freezes the acting table's own update, leaving only eq. (4)
     learner, state, _ = setup(alpha0=1e-9)
     rng = np.random.default_rng(0)
-    mine, advisor = (jnp.asarray(rng.normal(size=(19, 38)), jnp.float32) for _ in range(2))
+    shape = state.other.shape  # the layout of the allowed pairs (q_lambda.TableLayout)
+    mine, advisor = (jnp.asarray(rng.normal(size=shape), jnp.float32) for _ in range(2))
     state = state.replace(inner=state.inner.replace(q=mine[None]), other=advisor)
     new, _ = step(learner, state)  # the robot acts
     np.testing.assert_allclose(learner.robot_table(new), np.maximum(mine, advisor), atol=1e-6)
@@ -104,8 +105,8 @@ def test_robot_takes_the_entrywise_max_of_its_and_the_advisors_values():
 def test_the_tables_swap_with_the_process_and_keep_their_values():
     learner, state, _ = setup(training_trials=0, collaboration_trials=2, testing_trials=1,
                               threshold=1.0)
-    robot = jnp.full((19, 38), 2.0)
-    advisor = jnp.full((19, 38), 1.0)
+    robot = jnp.full(state.other.shape, 2.0)
+    advisor = jnp.full(state.other.shape, 1.0)
     state = state.replace(inner=state.inner.replace(q=robot[None]), other=advisor)
     new = learner._next_trial(state, jnp.bool_(True), TRIAL_U)  # L_ave = 0 < 1: called
     assert int(new.process) == H.ADVISOR

@@ -197,3 +197,63 @@ def test_results_do_not_depend_on_the_chunk_size(learner):
     if learner["id"] != "cq_lambda":
         np.testing.assert_array_equal(finals[0].intervened, finals[1].intervened)
         np.testing.assert_array_equal(finals[0].settings, finals[1].settings)
+
+
+def test_table_layout_reads_and_writes_the_allowed_pairs_as_the_dense_table_does():
+    from jaxmarl_lab.learners.tabular.q_lambda import TableLayout
+
+    env, _ = jaxmarl_lab.make("bag_shaking")
+    layout, dense = TableLayout.of(env), TableLayout(19, 38, None)
+    mask = np.asarray(env.action_mask)
+    assert layout.shape == (mask.sum() + 1,) == (109,) and dense.shape == (19, 38)
+    rng = np.random.default_rng(0)
+    full = jnp.asarray(np.where(mask, rng.normal(size=(2, 19, 38)), 0.0), jnp.float32)
+    flat = jnp.concatenate([full[:, mask], jnp.zeros((2, 1))], axis=1)  # row-major pairs
+    np.testing.assert_array_equal(layout.dense(flat), full)
+    s = jnp.array([0, 7])
+    np.testing.assert_array_equal(layout.rows(flat, s), full[jnp.arange(2), s])
+    a = jnp.array([5, 2 * 0 + 1])  # allowed: centre -> state 2; state 7 -> the centre
+    assert mask[np.asarray(s), np.asarray(a)].all()
+    np.testing.assert_array_equal(layout.at(flat, s, a).get(), full[jnp.arange(2), s, a])
+    np.testing.assert_array_equal(layout.dense(layout.at(flat, s, a).add(1.0)),
+                                  full.at[jnp.arange(2), s, a].add(1.0))
+
+
+@pytest.mark.parametrize("learner", [
+    {"id": "q_lambda", "count": "episodes", "n_episodes": 4},
+    {"id": "q_lambda", "exploration": "epsilon_greedy", "learning_rate": "constant",
+     "traces": "replacing", "n_episodes": 4},
+    {"id": "human_robot_cq_lambda", "training_trials": 1, "collaboration_trials": 2,
+     "testing_trials": 1, "threshold": 1.0},
+])
+def test_tables_over_the_allowed_pairs_give_the_dense_tables_bits(learner, monkeypatch):
+    """The bag-shaking tables hold its 108 allowed pairs (``TableLayout``); forced back to
+    ``[S, A]``, the same runs give the same bits. (Jitted here, not through the runner,
+    whose compiled init and chunk would outlive the patch.)"""
+    from jaxmarl_lab.learners.tabular import q_lambda
+
+    env, params = jaxmarl_lab.make("bag_shaking")
+    spec = learner_spec(learner["id"])
+    opts = validate_model(spec.options, {k: v for k, v in learner.items() if k != "id"}
+                          | {"steps_per_chunk": 100})
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+
+    def run():
+        state = jax.jit(jax.vmap(lambda k: spec.learner.init(k, env, params, opts)))(keys)
+        chunk = jax.jit(jax.vmap(spec.learner.train_chunk))
+        for _ in range(8):  # 800 steps: every run's 4 episodes of at most 100
+            state, _ = chunk(state)
+        return state, jax.jit(jax.vmap(spec.learner.q_table))(state)
+
+    compact, table = run()
+    with monkeypatch.context() as patch:
+        patch.setattr(q_lambda.TableLayout, "of", classmethod(
+            lambda cls, env: cls(env.observation_space.n, env.action_space.n, None)))
+        dense, dense_table = run()
+    inner = [getattr(s, "inner", s) for s in (compact, dense)]
+    assert inner[0].q.shape == (3, 1, 109) and inner[1].q.shape == (3, 1, 19, 38)
+    assert int(inner[0].episode.min()) == inner[0].static.n_episodes  # all runs finished
+    assert table.shape == (3, 1, 19, 38) and float(jnp.abs(table).max()) > 0
+    np.testing.assert_array_equal(table, dense_table)
+    for field in ("lengths", "returns", "step", "episode_length"):
+        np.testing.assert_array_equal(getattr(inner[0], field), getattr(inner[1], field))

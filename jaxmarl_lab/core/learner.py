@@ -45,12 +45,20 @@ def chunk_over_runs(learner):
     return getattr(learner, "train_chunk_runs", None) or jax.vmap(learner.train_chunk)
 
 
+#: ``donate_argnums`` of a compiled chunk: its state. XLA then writes the new state into
+#: the old one's buffers; without it every chunk copies every leaf it does not write
+#: afresh, and a run's episode records (10 000 episodes of a Q(lambda) bench run: 130 MB
+#: over 1024 runs) cost a sixth of its chunk. The caller must not read the state it passed.
+CHUNK_DONATE = (0,)
+
+
 @functools.cache
 def compiled_chunk(learner):
-    """``jit(chunk_over_runs(learner))``, one per learner per process, so every ``train`` of
-    that learner (a reproduction's many points, a resume, the tests) shares its compilations
-    (jit caches per function object and per input structure)."""
-    return jax.jit(chunk_over_runs(learner))
+    """``jit(chunk_over_runs(learner))`` with its state donated (:data:`CHUNK_DONATE`), one
+    per learner per process, so every ``train`` of that learner (a reproduction's many
+    points, a resume, the tests) shares its compilations (jit caches per function object and
+    per input structure)."""
+    return jax.jit(chunk_over_runs(learner), donate_argnums=CHUNK_DONATE)
 
 
 @functools.cache

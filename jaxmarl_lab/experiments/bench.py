@@ -53,7 +53,7 @@ import jax
 from jaxmarl_lab.core.config import Resolved, configs_root, load_config
 from jaxmarl_lab.core.devices import place_runs, shard_along
 from jaxmarl_lab.core.errors import ConfigError
-from jaxmarl_lab.core.learner import chunk_over_runs
+from jaxmarl_lab.core.learner import CHUNK_DONATE, chunk_over_runs
 from jaxmarl_lab.core.runner import group_size, init_states
 from jaxmarl_lab.experiments import bench_kernels as K
 
@@ -107,6 +107,7 @@ class Job:
     states: list
     units: float
     compiled: object = None  # set by the first time_interleaved that compiles it
+    donate_argnums: tuple = ()  # a training chunk's: its state, as the runner's (CHUNK_DONATE)
 
     @classmethod
     def of(cls, fn_args, units: float) -> Job:
@@ -132,7 +133,8 @@ def time_interleaved(jobs: list[Job], repeats: int, min_seconds: float = 0.0):
     for job in jobs:
         t0 = time.perf_counter()
         if job.compiled is None:
-            job.compiled = jax.jit(job.fn).lower(*job.states[0]).compile()
+            job.compiled = jax.jit(job.fn, donate_argnums=job.donate_argnums).lower(
+                *job.states[0]).compile()
             compile_s.append(time.perf_counter() - t0)
         else:
             compile_s.append(0.0)  # compiled by an earlier entry
@@ -428,7 +430,8 @@ def _time_training(cfg: Resolved, grouped: bool, repeats: int, min_seconds: floa
     env_only = env_only_job(env, params, json.dumps(cfg.data["env"], sort_keys=True),
                             runs * envs, steps, split)
     (c_train, c_env), (t_train, t_env) = time_interleaved(
-        [Job(chunk_over_runs(learner), groups, units), env_only], repeats, min_seconds)
+        [Job(chunk_over_runs(learner), groups, units, donate_argnums=CHUNK_DONATE), env_only],
+        repeats, min_seconds)
     how = f"in groups of {size}" if grouped else "one call"
     family = learner_family(learner)
     each = f" x {envs} envs" if envs > 1 else ""
@@ -470,7 +473,8 @@ def bench_config(path: Path) -> dict:
     jax.block_until_ready(groups)
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    jax.jit(chunk_over_runs(cfg.learner_spec.learner)).lower(*groups[0]).compile()
+    jax.jit(chunk_over_runs(cfg.learner_spec.learner),
+            donate_argnums=CHUNK_DONATE).lower(*groups[0]).compile()
     compile_s = time.perf_counter() - t0
     row = {"name": f"config {path.name}: compile", "kind": "config", "case": path.name,
            "init_s": round(init_s, 3), "compile_s": round(compile_s, 3),
@@ -575,7 +579,8 @@ def bench_devices_training(name: str, repeats: int, min_seconds: float = 0.0) ->
     units = case.runs * case.steps * n
     chunk = chunk_over_runs(learner)
     (c_one, c_all), (t_one, t_all) = time_interleaved(
-        [Job(chunk, one, units), Job(chunk, split, units)], repeats, min_seconds)
+        [Job(chunk, one, units, donate_argnums=CHUNK_DONATE),
+         Job(chunk, split, units, donate_argnums=CHUNK_DONATE)], repeats, min_seconds)
     row = rate_entry(f"devices: {name} train, groups of {size} split over "
                      f"{len(jax.local_devices())}", units, "updates", c_all, t_all,
                      kind="devices", case=name, runs=case.runs)

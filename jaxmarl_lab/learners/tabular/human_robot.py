@@ -53,7 +53,12 @@ from pydantic import Field, model_validator
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import register_learner
 from jaxmarl_lab.learners.tabular.exploration import step_uniforms
-from jaxmarl_lab.learners.tabular.q_lambda import QLambda, QLambdaOptions, QLambdaState
+from jaxmarl_lab.learners.tabular.q_lambda import (
+    QLambda,
+    QLambdaOptions,
+    QLambdaState,
+    TableLayout,
+)
 
 ROBOT, ADVISOR = 0, 1
 STAGES = ("training", "collaboration", "testing")
@@ -118,8 +123,8 @@ class AdvisorHyper:
 class HumanRobotState:
     key: jax.Array
     inner: QLambdaState  # the acting process: its table is inner.q[0], its c(s, a) count[0]
-    other: jax.Array  # f32[S, A]: the table of the process not acting
-    other_count: jax.Array  # f32[S, A]: its c(s, a)
+    other: jax.Array  # the table of the process not acting, laid out as inner.q[0]
+    other_count: jax.Array  # its c(s, a)
     process: jax.Array  # int32: who runs the current trial
     robot_params: Any  # the env's original settings
     intervened: jax.Array  # bool[T]: the advisor ran trial t
@@ -239,7 +244,7 @@ class HumanRobotCQLambda:
         settings = jnp.where(call, suggest(u[:2], state.advisor),
                              _settings(state.robot_params))
         acting, other = inner.q[0], state.other
-        rows = jnp.where(swap, other[inner.obs[0]], acting[inner.obs[0]])
+        rows = TableLayout.of(inner.env).rows(jnp.where(swap, other, acting)[None], inner.obs)[0]
         first = self.q._select(inner.static, u[None, 2:], rows[None], inner.hyper, inner.episode,
                                self.q.valid_actions(inner.env, inner.obs))
         count, other_count = inner.count[0], state.other_count
@@ -255,22 +260,26 @@ class HumanRobotCQLambda:
             action=jnp.where(ended, first, inner.action),
             env_params=params,
         )
-        slot = jnp.minimum(t, state.intervened.shape[0] - 1)
-        record = ended & (t < state.intervened.shape[0])
+        trials = state.intervened.shape[0]
+        slot = jnp.where(ended & (t < trials), t, trials)  # out of range: no write
         return state.replace(
             inner=inner,
             other=jnp.where(swap, acting, other),
             other_count=other_count,
             process=process,
-            intervened=state.intervened.at[slot].set(
-                jnp.where(record, call, state.intervened[slot])),
-            settings=state.settings.at[slot].set(
-                jnp.where(record, settings, state.settings[slot])),
+            intervened=state.intervened.at[slot].set(call, mode="drop"),
+            settings=state.settings.at[slot].set(settings, mode="drop"),
         )
 
     def robot_table(self, state: HumanRobotState) -> jax.Array:
-        """The robot's Q table (it already holds the max with the advisor's)."""
+        """The robot's Q table (it already holds the max with the advisor's), laid out as
+        ``inner.q[0]`` (:class:`TableLayout`)."""
         return jnp.where(state.process == ROBOT, state.inner.q[0], state.other)
+
+    def q_table(self, state: HumanRobotState) -> jax.Array:
+        """``[1, S, A]``, as :meth:`QLambda.q_table`: the robot's Q table (0 at the pairs
+        the env does not allow)."""
+        return TableLayout.of(state.inner.env).dense(self.robot_table(state))[None]
 
     def train_chunk(self, state: HumanRobotState):
         start = state.inner.episode[0]

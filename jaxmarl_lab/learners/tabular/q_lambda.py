@@ -48,10 +48,12 @@ Choices where the papers are silent (docs/gridworld.md has the reasons):
   actions are never chosen and never enter ``max_b Q(s', b)``. Their table entries stay 0.
 * Envs may name ``episode_info_keys``: ``info`` values recorded at each episode's end (the
   bag-shaking trial time), next to each episode's length and return.
-* Traces are dense ``[S, A]`` arrays, exact, stored as ``alpha(s, a) e(s, a)`` so an update
-  reads two dense tables and touches the counts only at the visited pair. A list of the last
-  K visited pairs was measured no faster in the runner's cache-sized groups (the gathers,
-  the greedy check and the random draws cost as much), so the exact form stays.
+* Traces are dense arrays over the table, exact, stored as ``alpha(s, a) e(s, a)`` so an
+  update reads two dense tables and touches the counts only at the visited pair. A list of
+  the last K visited pairs was measured no faster in the runner's cache-sized groups (the
+  gathers, the greedy check and the random draws cost as much), so the exact form stays.
+* With an ``action_mask`` every table holds only the allowed pairs (:class:`TableLayout`),
+  the same values in fewer bytes; :meth:`QLambda.q_table` gives ``[N, S, A]``.
 """
 
 from __future__ import annotations
@@ -143,10 +145,12 @@ class QLambdaState:
     env_params: object
     obs: jax.Array  # [N] current state index
     action: jax.Array  # [N] the action chosen for obs (a of the next update)
-    q: jax.Array  # [N, S, A]
-    trace: jax.Array  # [N, S, A] rate-weighted eligibility alpha(s, a) e(s, a)
-    count: jax.Array  # [N, S, A] c(s, a) of the adaptive learning rate
-    last_episode: jax.Array  # [N, S, A] 1 + last episode that visited (s, a) (0: never)
+    # The tables are [N, *TableLayout.shape]: [N, S, A], or [N, P + 1] for an env with an
+    # action mask (QLambda.q_table gives [N, S, A]).
+    q: jax.Array
+    trace: jax.Array  # rate-weighted eligibility alpha(s, a) e(s, a)
+    count: jax.Array  # c(s, a) of the adaptive learning rate
+    last_episode: jax.Array  # 1 + last episode that visited (s, a) (0: never)
     episode: jax.Array  # [N] episodes completed
     episode_length: jax.Array  # [N] steps in the running episode
     lengths: jax.Array  # [N, n_episodes] steps of each completed episode (-1: not yet)
@@ -157,6 +161,59 @@ class QLambdaState:
     hyper: Hyper
     env: object = struct.field(pytree_node=False)
     static: Static = struct.field(pytree_node=False)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TableLayout:
+    """Where an agent's ``Q(s, a)``, trace and counts live: ``[S, A]`` for envs that allow
+    every action everywhere; with an ``action_mask``, the allowed pairs in row-major order
+    and one more slot for all the others, ``[P + 1]``.
+
+    Why: a pair that is never allowed is never visited, so its entries stay 0 and every dense
+    pass of a step (``Q + delta alpha e``, the trace's decay, eq. (4)'s max) spent most of its
+    time on them: the bag-shaking task allows 108 of its 19 x 38 pairs. The extra slot is
+    never written and stays 0, so a row read through :meth:`rows` holds what the ``[S, A]``
+    table held, and the results are the same bits. :meth:`dense` gives the ``[S, A]`` view."""
+
+    num_states: int
+    num_actions: int
+    index: np.ndarray | None  # int32[S, A]: the slot of (s, a), P where not allowed; None: dense
+
+    @classmethod
+    def of(cls, env) -> TableLayout:
+        s_count, a_count = env.observation_space.n, env.action_space.n
+        mask = getattr(env, "action_mask", None)
+        if mask is None:
+            return cls(s_count, a_count, None)
+        mask = np.asarray(mask, bool)
+        index = np.full(mask.shape, mask.sum(), np.int32)
+        index[mask] = np.arange(mask.sum(), dtype=np.int32)
+        return cls(s_count, a_count, index)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """An agent's table: ``(S, A)``, or ``(P + 1,)``."""
+        if self.index is None:
+            return (self.num_states, self.num_actions)
+        return (int(self.index.max()) + 1,)
+
+    def rows(self, table: jax.Array, s: jax.Array) -> jax.Array:
+        """``[N, A]``: each agent's row at its state ``s[N]`` of ``table[N, ...]``."""
+        agents = jnp.arange(table.shape[0])
+        if self.index is None:
+            return table[agents, s]
+        return table[agents[:, None], jnp.asarray(self.index)[s]]
+
+    def at(self, table: jax.Array, s: jax.Array, a: jax.Array):
+        """``table.at[...]`` of each agent's entry at ``(s[N], a[N])``."""
+        agents = jnp.arange(table.shape[0])
+        if self.index is None:
+            return table.at[agents, s, a]
+        return table.at[agents, jnp.asarray(self.index)[s, a]]
+
+    def dense(self, table: jax.Array) -> jax.Array:
+        """``[..., S, A]`` (0 at the pairs that are not allowed)."""
+        return table if self.index is None else table[..., jnp.asarray(self.index)]
 
 
 def share_matrix(collaborators) -> np.ndarray:
@@ -225,7 +282,7 @@ class QLambda:
                 and isinstance(env.action_space, Discrete)):
             raise ConfigError("q_lambda needs an env with discrete observations and actions")
         env = env if isinstance(env, AutoReset) else AutoReset(env)
-        n, s_count, a_count = env.num_agents, env.observation_space.n, env.action_space.n
+        n, layout = env.num_agents, TableLayout.of(env)
         static = Static(
             steps_per_chunk=config.steps_per_chunk,
             n_episodes=config.n_episodes,
@@ -238,9 +295,9 @@ class QLambda:
         hyper = self.hyper(config, n) if hyper is None else hyper
         key, k_reset, k_act = jax.random.split(key, 3)
         obs, env_state = env.reset(k_reset, params)
-        zeros = jnp.zeros((n, s_count, a_count), jnp.float32)
+        zeros = jnp.zeros((n, *layout.shape), jnp.float32)
         u = jax.random.uniform(k_act, (n, draws_per_action(static.exploration)))
-        action = self._select(static, u, zeros[jnp.arange(n), obs], hyper,
+        action = self._select(static, u, layout.rows(zeros, obs), hyper,
                               jnp.zeros(n, jnp.int32), self.valid_actions(env, obs))
         unfinished = jnp.zeros((n, config.n_episodes), jnp.float32)  # lengths say which are
         return QLambdaState(
@@ -254,8 +311,9 @@ class QLambda:
             trace=zeros,
             count=zeros,
             # only the "episodes" count reads it; a 1x1 stub per agent otherwise
-            last_episode=jnp.zeros(zeros.shape if config.count == "episodes" else (n, 1, 1),
-                                   jnp.int32),
+            last_episode=jnp.zeros(
+                zeros.shape if config.count == "episodes" else (n,) + (1,) * len(layout.shape),
+                jnp.int32),
             episode=jnp.zeros(n, jnp.int32),
             episode_length=jnp.zeros(n, jnp.int32),
             lengths=jnp.full((n, config.n_episodes), -1, jnp.int32),
@@ -298,68 +356,75 @@ class QLambda:
         with ``env_key`` and the next actions drawn from ``u[N, draws_per_action]`` (both
         from :meth:`chunk_draws`)."""
         env, st, hp = state.env, state.static, state.hyper
-        agents = jnp.arange(env.num_agents)
+        agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
         learning = self.learning(state)
         s, a = state.obs, state.action
         obs, env_state, reward, done, info = env.step(env_key, state.env_state, a,
                                                       state.env_params)
         s_next = info["final_obs"]
         q = state.q
-        next_rows = q[agents, s_next]  # Q_i(s', .) before the update
+        next_rows = layout.rows(q, s_next)  # Q_i(s', .) before the update
         best_next = mask_invalid(next_rows, self.valid_actions(env, s_next)).max(-1)
         bootstrap = jnp.where(info["terminated"], 0.0, hp.gamma * best_next)
-        delta = reward + bootstrap - q[agents, s, a]
+        delta = reward + bootstrap - layout.at(q, s, a).get()
         delta = jnp.where(learning, delta, 0.0)
 
         # Traces are kept rate-weighted, w = alpha(s, a) e(s, a), so an update reads two dense
         # tables (Q, w) and the counts are touched only at the visited pair.
         count, last_episode, w = state.count, state.last_episode, state.trace
-        c_before = count[agents, s, a]
+        c_before = layout.at(count, s, a).get()
         if st.count == "visits":
             c_used = c_before
-            count = count.at[agents, s, a].add(learning)
+            count = layout.at(count, s, a).add(learning)
         else:  # c = episodes before this one in which (s, a) was visited
-            first = last_episode[agents, s, a] != state.episode + 1
+            seen = layout.at(last_episode, s, a).get()
+            first = seen != state.episode + 1
             c_used = c_before - ~first
-            count = count.at[agents, s, a].add(learning & first)
-            last_episode = last_episode.at[agents, s, a].set(
-                jnp.where(learning, state.episode + 1, last_episode[agents, s, a]))
+            count = layout.at(count, s, a).add(learning & first)
+            last_episode = layout.at(last_episode, s, a).set(
+                jnp.where(learning, state.episode + 1, seen))
         alpha = self._rate(st, hp, c_used)
         if st.traces == "replacing":
-            w = w.at[agents, s, a].set(jnp.where(learning, alpha, w[agents, s, a]))
+            w = layout.at(w, s, a).set(jnp.where(learning, alpha, layout.at(w, s, a).get()))
         else:
-            w = w.at[agents, s, a].add(jnp.where(learning, alpha, 0.0))
-        q_own = q + delta[:, None, None] * w  # = q for agents not learning (delta 0)
+            w = layout.at(w, s, a).add(jnp.where(learning, alpha, 0.0))
+        per_agent = (slice(None),) + (None,) * len(layout.shape)  # [N] -> [N, 1, ...]
+        q_own = q + delta[per_agent] * w  # = q for agents not learning (delta 0)
         # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators
         # (inactive agents, off the team mask, have no table worth reading).
         share = hp.share & state.env_state.active[None, :]
-        q_shared = jnp.where(share[:, :, None, None], q_own[None], -jnp.inf).max(axis=1)
-        q_new = jnp.where(learning[:, None, None], q_shared, q)
+        q_shared = jnp.where(share[(...,) + per_agent[1:]], q_own[None], -jnp.inf).max(axis=1)
+        q_new = jnp.where(learning[per_agent], q_shared, q)
 
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
-        rows = jnp.where(done[:, None], q_new[agents, obs], next_rows)  # obs = s' if not done
+        rows = jnp.where(done[:, None], layout.rows(q_new, obs), next_rows)  # obs = s' if not done
         action = self._select(st, u, rows, hp, state.episode + (done & learning),
                               self.valid_actions(env, obs))
         greedy_next = next_rows[agents, action] >= best_next
         keep = learning & ~done & greedy_next
-        w = jnp.where(keep[:, None, None], hp.gamma * hp.lam * w, 0.0)
+        w = jnp.where(keep[per_agent], hp.gamma * hp.lam * w, 0.0)
         if st.count == "visits":  # the visited pair's rate drops for the steps to come
             ratio = self._rate(st, hp, c_before + 1) / alpha
-            w = w.at[agents, s, a].multiply(jnp.where(learning, ratio, 1.0))
+            w = layout.at(w, s, a).multiply(jnp.where(learning, ratio, 1.0))
 
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
         episode_return = state.episode_return + jnp.where(learning, reward, 0.0)
         ended = done & learning
-        slot = jnp.clip(state.episode, 0, st.n_episodes - 1)
+        # The slot of each ended episode, an out-of-range one (no write) elsewhere: a
+        # record is read and written only where an episode ended, not at every step. With
+        # the bench's 10 000 episodes a run, that read-and-write-back at every step touched
+        # a cache line per table and agent far from the last one: 15% of a bag-shaking step.
+        slot = jnp.where(ended, state.episode, st.n_episodes)
 
         def record(table, value):
-            return table.at[agents, slot].set(jnp.where(ended, value, table[agents, slot]))
+            return table.at[agents, slot].set(value, mode="drop")
 
         lengths = record(state.lengths, episode_length)
         returns = record(state.returns, episode_return)
         episode_info = {k: record(v, info[k]) for k, v in state.episode_info.items()}
-        greedy_optimal = record(state.greedy_optimal, self._greedy_optimal(env, q_new))
+        greedy_optimal = record(state.greedy_optimal,
+                                self._greedy_optimal(env, layout.dense(q_new)))
 
         new = state.replace(
             step=state.step + 1,
@@ -452,8 +517,13 @@ class QLambda:
         """Bytes every step reads and writes: the tables (the episode records are cold)."""
         return sum(x.nbytes for x in (state.q, state.trace, state.count, state.last_episode))
 
+    @staticmethod
+    def q_table(state: QLambdaState) -> jax.Array:
+        """``[N, S, A]``: every agent's Q table (0 at pairs the env's mask does not allow)."""
+        return TableLayout.of(state.env).dense(state.q)
+
     def act(self, state: QLambdaState, obs, key=None):
-        rows = mask_invalid(state.q[jnp.arange(obs.shape[0]), obs],
+        rows = mask_invalid(TableLayout.of(state.env).rows(state.q, obs),
                             self.valid_actions(state.env, obs))
         return jnp.argmax(rows, axis=-1).astype(jnp.int32)
 
