@@ -13,6 +13,7 @@ from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.registry import learner_spec
 from jaxmarl_lab.core.runner import load_run_config, train
 from jaxmarl_lab.learners.tabular import human_robot as H
+from jaxmarl_lab.learners.tabular.q_lambda import TableLayout
 from conftest import config
 
 
@@ -23,15 +24,15 @@ def setup(**options):
     return spec.learner, spec.learner.init(jax.random.PRNGKey(0), env, params, opts), params
 
 
-#: the human's uniforms and the first action's (``_next_trial``'s ``u``)
-TRIAL_U = jnp.array([0.3, 0.6, 0.2, 0.7])
+#: the human's uniforms (``_next_trial``'s ``u``)
+TRIAL_U = jnp.array([0.3, 0.6])
 
 
 def step(learner, state, seed=0):
     """One ``update`` with the draws of a one-step chunk."""
     keys, u = learner.q.chunk_draws(state.inner, 1)
     return learner.update(state, keys[0], u[0],
-                          jax.random.uniform(jax.random.PRNGKey(seed), (4,)))
+                          jax.random.uniform(jax.random.PRNGKey(seed), (2,)))
 
 
 def test_success_average_is_eq5_over_the_last_n_trials():
@@ -113,7 +114,6 @@ def test_the_tables_swap_with_the_process_and_keep_their_values():
     np.testing.assert_array_equal(new.inner.q[0], advisor)
     np.testing.assert_array_equal(new.other, robot)
     np.testing.assert_array_equal(learner.robot_table(new), robot)
-    assert bool(H.jnp.asarray(new.inner.env.action_mask)[0, int(new.inner.action[0])])
     kept = learner._next_trial(state, jnp.bool_(False), TRIAL_U)  # no trial ended: no change
     np.testing.assert_array_equal(kept.inner.q[0], robot)
     assert int(kept.process) == H.ROBOT
@@ -127,6 +127,23 @@ def _protocol(runs=24, seed=0, **learner):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("threshold, process, first", [(1.0, H.ADVISOR, 11), (0.0, H.ROBOT, 18)])
+def test_a_trials_first_action_comes_from_the_table_of_the_process_that_runs_it(
+        threshold, process, first):
+    # greedy, no learning to speak of; the robot's best first move is 18, the advisor's 11
+    learner, state, _ = setup(training_trials=0, collaboration_trials=2, testing_trials=1,
+                              threshold=threshold, epsilon=0.0, alpha0=1e-9)
+    layout = TableLayout.of(state.inner.env)
+    centre = jnp.zeros(1, jnp.int32)
+    robot = layout.at(state.inner.q, centre, jnp.array([18])).set(2.0)
+    advisor = layout.at(state.inner.q, centre, jnp.array([11])).set(1.0)[0]
+    inner = state.inner.replace(q=robot, env_state=state.inner.env_state.replace(
+        time=jnp.array([99])))  # the trial's last step (max_steps 100)
+    new, _ = step(learner, state.replace(inner=inner, other=advisor))
+    assert int(new.inner.episode[0]) == 1 and int(new.process) == process
+    assert int(new.inner.obs[0]) == 0 and int(new.inner.action[0]) == first
+
+
 def test_protocol_calls_the_human_only_in_collaboration_and_the_robot_learns():
     state = _protocol()
     rewards, times, called = H.trial_records(state)

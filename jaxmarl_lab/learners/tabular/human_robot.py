@@ -214,8 +214,9 @@ class HumanRobotCQLambda:
     def update(self, state: HumanRobotState, env_key, u, u_trial):
         """One step of the acting process (``env_key`` and ``u`` as in
         :meth:`QLambda.update`) and, where its trial ended, the next trial's setup from
-        ``u_trial`` (:meth:`_next_trial`)."""
-        inner, step_metrics = self.q.update(state.inner, env_key, u)
+        ``u_trial`` (:meth:`_next_trial`), before the next action is chosen: the first
+        action of a trial comes from the table of the process that runs it."""
+        inner, pending, step_metrics = self.q.learn(state.inner, env_key)
         # eq. (4): the robot's values are the max of its own and the advisor's, every step;
         # the robot's table is the acting one or the other one.
         robot_acts = state.process == ROBOT
@@ -224,14 +225,14 @@ class HumanRobotCQLambda:
         inner = inner.replace(q=jnp.where(robot_acts, robot, acting)[None])
         other = jnp.where(robot_acts, state.other, robot)
         ended = inner.episode[0] > state.inner.episode[0]
-        return (self._next_trial(state.replace(inner=inner, other=other), ended, u_trial),
-                step_metrics)
+        state = self._next_trial(state.replace(inner=inner, other=other), ended, u_trial)
+        return state.replace(inner=self.q.choose(state.inner, pending, u)), step_metrics
 
     def _next_trial(self, state: HumanRobotState, ended, u):
         """At a trial's end: decide who runs the next trial (eq. 5-6), swap the tables if
-        that is the other process, set its settings and pick its first action; ``u``: the
-        human's two uniforms (:func:`suggest`), then the first action's. (Computed every
-        step, as a vmapped branch would be, and kept only where a trial ended.)"""
+        that is the other process and set its settings; ``u``: the human's two uniforms
+        (:func:`suggest`). (Computed every step, as a vmapped branch would be, and kept only
+        where a trial ended.)"""
         inner = state.inner
         t = inner.episode[0]  # trials completed = index of the next one
         training, collaboration, _ = state.stages
@@ -244,9 +245,6 @@ class HumanRobotCQLambda:
         settings = jnp.where(call, suggest(u[:2], state.advisor),
                              _settings(state.robot_params))
         acting, other = inner.q[0], state.other
-        rows = TableLayout.of(inner.env).rows(jnp.where(swap, other, acting)[None], inner.obs)[0]
-        first = self.q._select(inner.static, u[None, 2:], rows[None], inner.hyper, inner.episode,
-                               self.q.valid_actions(inner.env, inner.obs))
         count, other_count = inner.count[0], state.other_count
         if inner.static.learning_rate == "adaptive":  # c(s, a) is per process too
             count, other_count = (jnp.where(swap, other_count, count),
@@ -257,7 +255,6 @@ class HumanRobotCQLambda:
         inner = inner.replace(
             q=jnp.where(swap, other, acting)[None],
             count=count[None],
-            action=jnp.where(ended, first, inner.action),
             env_params=params,
         )
         trials = state.intervened.shape[0]
@@ -284,8 +281,8 @@ class HumanRobotCQLambda:
     def train_chunk(self, state: HumanRobotState):
         start = state.inner.episode[0]
         env_keys, u = self.q.chunk_draws(state.inner)
-        # the trials' draws: 2 for the human's suggestion, then the first action's
-        u_trial = step_uniforms(state.key, state.inner.step, u.shape[0], (2 + u.shape[-1],))
+        # the trials' draws: 2 for the human's suggestion
+        u_trial = step_uniforms(state.key, state.inner.step, u.shape[0], (2,))
         state, per_step = jax.lax.scan(lambda c, xs: self.update(c, *xs), state,
                                        (env_keys, u, u_trial))
         done = state.inner.episode[0]

@@ -216,6 +216,20 @@ class TableLayout:
         return table if self.index is None else table[..., jnp.asarray(self.index)]
 
 
+@struct.dataclass
+class Pending:
+    """What :meth:`QLambda.choose` needs of the step :meth:`QLambda.learn` took."""
+
+    next_rows: jax.Array  # [N, A] Q_i(s', .) before the update
+    best_next: jax.Array  # [N] max over the valid actions of next_rows
+    done: jax.Array  # [N] the episode ended (state.obs is the next one's start)
+    learning: jax.Array  # [N] the agents that learned
+    s: jax.Array  # [N] the updated pair (s, a)
+    a: jax.Array
+    c_before: jax.Array  # [N] c(s, a) before the update, and the rate it gave
+    alpha: jax.Array
+
+
 def share_matrix(collaborators) -> np.ndarray:
     """``share[i, j]``: agent i takes the max with agent j (the diagonal included)."""
     share = np.eye(len(collaborators), dtype=bool)
@@ -354,7 +368,15 @@ class QLambda:
     def update(self, state: QLambdaState, env_key, u):
         """One env step and one CQ(lambda) update of every learning agent, the env stepped
         with ``env_key`` and the next actions drawn from ``u[N, draws_per_action]`` (both
-        from :meth:`chunk_draws`)."""
+        from :meth:`chunk_draws`): :meth:`learn`, then :meth:`choose`."""
+        new, pending, step_metrics = self.learn(state, env_key)
+        return self.choose(new, pending, u), step_metrics
+
+    def learn(self, state: QLambdaState, env_key):
+        """The env step and the update of the tables and records, all but the next action
+        and the trace's decay (:meth:`choose`, which needs the returned ``Pending``). Apart
+        so a wrapper can change the tables an episode's first action is chosen from (the
+        human-robot learner swaps in the process that runs the next trial)."""
         env, st, hp = state.env, state.static, state.hyper
         agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
         learning = self.learning(state)
@@ -396,17 +418,6 @@ class QLambda:
         q_shared = jnp.where(share[(...,) + per_agent[1:]], q_own[None], -jnp.inf).max(axis=1)
         q_new = jnp.where(learning[per_agent], q_shared, q)
 
-        # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start.
-        rows = jnp.where(done[:, None], layout.rows(q_new, obs), next_rows)  # obs = s' if not done
-        action = self._select(st, u, rows, hp, state.episode + (done & learning),
-                              self.valid_actions(env, obs))
-        greedy_next = next_rows[agents, action] >= best_next
-        keep = learning & ~done & greedy_next
-        w = jnp.where(keep[per_agent], hp.gamma * hp.lam * w, 0.0)
-        if st.count == "visits":  # the visited pair's rate drops for the steps to come
-            ratio = self._rate(st, hp, c_before + 1) / alpha
-            w = layout.at(w, s, a).multiply(jnp.where(learning, ratio, 1.0))
-
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
         episode_return = state.episode_return + jnp.where(learning, reward, 0.0)
@@ -430,7 +441,6 @@ class QLambda:
             step=state.step + 1,
             env_state=env_state,
             obs=obs,
-            action=action,
             q=q_new,
             trace=w,
             count=count,
@@ -448,15 +458,36 @@ class QLambda:
         new = new.replace(**{
             f: jax.tree.map(lambda old, upd: jnp.where(finished, old, upd),
                             getattr(state, f), getattr(new, f))
-            for f in ("step", "env_state", "obs", "action", "episode_length",
-                      "episode_return")
+            for f in ("step", "env_state", "obs", "episode_length", "episode_return")
         })
         step_metrics = {
             "abs_td": jnp.abs(delta),
             "learning_steps": learning.astype(jnp.int32),
             "collisions": (info.get("collision", False) & learning).astype(jnp.int32),
         }
-        return new, step_metrics
+        pending = Pending(next_rows=next_rows, best_next=best_next, done=done,
+                          learning=learning, s=s, a=a, c_before=c_before, alpha=alpha)
+        return new, pending, step_metrics
+
+    def choose(self, state: QLambdaState, pending: Pending, u) -> QLambdaState:
+        """The second half of :meth:`update`: each agent's next action a' from
+        ``u[N, draws_per_action]``, then Watkins' trace decay or cut."""
+        env, st, hp = state.env, state.static, state.hyper
+        agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
+        p = pending
+        # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start
+        # (state.obs is s' if not done), from the tables as they are now.
+        rows = jnp.where(p.done[:, None], layout.rows(state.q, state.obs), p.next_rows)
+        action = self._select(st, u, rows, hp, state.episode, self.valid_actions(env, state.obs))
+        greedy_next = p.next_rows[agents, action] >= p.best_next
+        keep = p.learning & ~p.done & greedy_next
+        per_agent = (slice(None),) + (None,) * len(layout.shape)
+        w = jnp.where(keep[per_agent], hp.gamma * hp.lam * state.trace, 0.0)
+        if st.count == "visits":  # the visited pair's rate drops for the steps to come
+            ratio = self._rate(st, hp, p.c_before + 1) / p.alpha
+            w = layout.at(w, p.s, p.a).multiply(jnp.where(p.learning, ratio, 1.0))
+        finished = ~p.learning.any()  # a finished run stands still (see learn)
+        return state.replace(action=jnp.where(finished, state.action, action), trace=w)
 
     @staticmethod
     def _greedy_optimal(env, q):
