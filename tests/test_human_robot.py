@@ -126,7 +126,6 @@ def _protocol(runs=24, seed=0, **learner):
     return train(cfg, quiet=True).state
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("threshold, process, first", [(1.0, H.ADVISOR, 11), (0.0, H.ROBOT, 18)])
 def test_a_trials_first_action_comes_from_the_table_of_the_process_that_runs_it(
         threshold, process, first):
@@ -144,6 +143,7 @@ def test_a_trials_first_action_comes_from_the_table_of_the_process_that_runs_it(
     assert int(new.inner.obs[0]) == 0 and int(new.inner.action[0]) == first
 
 
+@pytest.mark.slow
 def test_protocol_calls_the_human_only_in_collaboration_and_the_robot_learns():
     state = _protocol()
     rewards, times, called = H.trial_records(state)

@@ -220,11 +220,14 @@ def test_table_layout_reads_and_writes_the_allowed_pairs_as_the_dense_table_does
 
 
 @pytest.mark.parametrize("learner", [
-    {"id": "q_lambda", "count": "episodes", "n_episodes": 4},
-    {"id": "q_lambda", "exploration": "epsilon_greedy", "learning_rate": "constant",
-     "traces": "replacing", "n_episodes": 4},
-    {"id": "human_robot_cq_lambda", "training_trials": 1, "collaboration_trials": 2,
-     "testing_trials": 1, "threshold": 1.0},
+    {"id": "q_lambda", "n_episodes": 4},  # adaptive rate, visit counts: the rate ratio
+    pytest.param({"id": "q_lambda", "count": "episodes", "n_episodes": 4},
+                 marks=pytest.mark.slow),
+    pytest.param({"id": "q_lambda", "exploration": "epsilon_greedy",
+                  "learning_rate": "constant", "traces": "replacing", "n_episodes": 4},
+                 marks=pytest.mark.slow),
+    {"id": "human_robot_cq_lambda", "learning_rate": "adaptive", "training_trials": 1,
+     "collaboration_trials": 2, "testing_trials": 1, "threshold": 1.0},
 ])
 def test_tables_over_the_allowed_pairs_give_the_dense_tables_bits(learner, monkeypatch):
     """The bag-shaking tables hold its 108 allowed pairs (``TableLayout``); forced back to
@@ -246,6 +249,7 @@ def test_tables_over_the_allowed_pairs_give_the_dense_tables_bits(learner, monke
         return state, jax.jit(jax.vmap(spec.learner.q_table))(state)
 
     compact, table = run()
+    layouts = [q_lambda.TableLayout.of(env), q_lambda.TableLayout(19, 38, None)]
     with monkeypatch.context() as patch:
         patch.setattr(q_lambda.TableLayout, "of", classmethod(
             lambda cls, env: cls(env.observation_space.n, env.action_space.n, None)))
@@ -255,5 +259,13 @@ def test_tables_over_the_allowed_pairs_give_the_dense_tables_bits(learner, monke
     assert int(inner[0].episode.min()) == inner[0].static.n_episodes  # all runs finished
     assert table.shape == (3, 1, 19, 38) and float(jnp.abs(table).max()) > 0
     np.testing.assert_array_equal(table, dense_table)
-    for field in ("lengths", "returns", "step", "episode_length"):
+    for field in ("lengths", "returns", "step", "episode_length", "action", "obs"):
         np.testing.assert_array_equal(getattr(inner[0], field), getattr(inner[1], field))
+    np.testing.assert_array_equal(*(jax.vmap(layout.dense)(s.trace)  # traces and counts too
+                                    for layout, s in zip(layouts, inner)))
+    np.testing.assert_array_equal(*(jax.vmap(layout.dense)(s.count)
+                                    for layout, s in zip(layouts, inner)))
+    if learner["id"] == "human_robot_cq_lambda":
+        assert compact.intervened.any()
+        for field in ("intervened", "settings", "process"):
+            np.testing.assert_array_equal(getattr(compact, field), getattr(dense, field))

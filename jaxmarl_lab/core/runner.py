@@ -482,8 +482,10 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
         state = init_states(cfg, run_indices=share, hyper=hyper, env_params=env_params)
     elif share is not None:
         state = jax.tree.map(lambda x: x[jnp.asarray(share)], initial_state)
-    else:
-        state = initial_state
+    elif resume:
+        state = initial_state  # only the restore target
+    else:  # a copy: the chunks donate the state they train (CHUNK_DONATE), not the caller's
+        state = jax.tree.map(jnp.copy, initial_state)
     if cfg.run.shard == "envs" and not hasattr(cfg.learner_options, "num_envs"):
         raise ConfigError(f"run.shard = 'envs' is not allowed: learner "
                           f"{cfg.learner_spec.id!r} steps one episode per run (no env axis); "

@@ -45,7 +45,8 @@ Choices where the papers are silent (docs/gridworld.md has the reasons):
   negative values (the -1 of wall hits spreads along the traces), a fixed high T never
   lets the behaviour settle.
 * Envs whose action set depends on the state declare ``action_mask: bool[S, A]``; invalid
-  actions are never chosen and never enter ``max_b Q(s', b)``. Their table entries stay 0.
+  actions are never chosen and never enter ``max_b Q(s', b)``. Their entries are not stored
+  and read as 0 (:class:`TableLayout`).
 * Envs may name ``episode_info_keys``: ``info`` values recorded at each episode's end (the
   bag-shaking trial time), next to each episode's length and return.
 * Traces are dense arrays over the table, exact, stored as ``alpha(s, a) e(s, a)`` so an
