@@ -212,6 +212,11 @@ class TableLayout:
             return table.at[agents, s, a]
         return table.at[agents, jnp.asarray(self.index)[s, a]]
 
+    def per_entry(self, x: jax.Array) -> jax.Array:
+        """``x`` with one axis of size 1 per table axis: ``[N] -> [N, 1, ...]``, broadcast
+        against the agents' tables."""
+        return x[(...,) + (None,) * len(self.shape)]
+
     def dense(self, table: jax.Array) -> jax.Array:
         """``[..., S, A]`` (0 at the pairs that are not allowed)."""
         return table if self.index is None else table[..., jnp.asarray(self.index)]
@@ -411,13 +416,12 @@ class QLambda:
             w = layout.at(w, s, a).set(jnp.where(learning, alpha, layout.at(w, s, a).get()))
         else:
             w = layout.at(w, s, a).add(jnp.where(learning, alpha, 0.0))
-        per_agent = (slice(None),) + (None,) * len(layout.shape)  # [N] -> [N, 1, ...]
-        q_own = q + delta[per_agent] * w  # = q for agents not learning (delta 0)
+        q_own = q + layout.per_entry(delta) * w  # = q for agents not learning (delta 0)
         # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators
         # (inactive agents, off the team mask, have no table worth reading).
         share = hp.share & state.env_state.active[None, :]
-        q_shared = jnp.where(share[(...,) + per_agent[1:]], q_own[None], -jnp.inf).max(axis=1)
-        q_new = jnp.where(learning[per_agent], q_shared, q)
+        q_shared = jnp.where(layout.per_entry(share), q_own[None], -jnp.inf).max(axis=1)
+        q_new = jnp.where(layout.per_entry(learning), q_shared, q)
 
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
@@ -482,8 +486,7 @@ class QLambda:
         action = self._select(st, u, rows, hp, state.episode, self.valid_actions(env, state.obs))
         greedy_next = p.next_rows[agents, action] >= p.best_next
         keep = p.learning & ~p.done & greedy_next
-        per_agent = (slice(None),) + (None,) * len(layout.shape)
-        w = jnp.where(keep[per_agent], hp.gamma * hp.lam * state.trace, 0.0)
+        w = jnp.where(layout.per_entry(keep), hp.gamma * hp.lam * state.trace, 0.0)
         if st.count == "visits":  # the visited pair's rate drops for the steps to come
             ratio = self._rate(st, hp, p.c_before + 1) / p.alpha
             w = layout.at(w, p.s, p.a).multiply(jnp.where(p.learning, ratio, 1.0))
