@@ -42,8 +42,8 @@ def hand_update(learner, state, adjacency):
     info = {"action": jnp.array([1, 0, 2]), "adjacency": jnp.asarray(adjacency),
             "deciding": jnp.ones(3, bool)}
     new, measures = learner.learn(state, obs, obs, jnp.array([1.0, 1.0, 0.0]), info,
-                                  jnp.asarray(adjacency), jnp.ones(3, bool), jnp.int32(260),
-                                  jnp.int32(250), jnp.float32(1.0))
+                                  jnp.int32(0), jnp.int32(260), jnp.int32(250),
+                                  jnp.float32(1.0))
     return np.asarray(new.q), np.asarray(measures)
 
 

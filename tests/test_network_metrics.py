@@ -197,3 +197,27 @@ def test_random_geometric_graph_matches_scipy():
         assert got == ref
         want = (idx.size - ref) / (idx.size - 1)
         assert float(jax.jit(connectivity)(adj, active)) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("n", [1, 15, 33])
+def test_batch_axes_after_the_agent_axes_match_one_episode_at_a_time(n):
+    # the flocking world's layout: adj [n, n, *b], active [n, *b] (two batch axes here);
+    # 33 robots take two words a row
+    rng = np.random.default_rng(n)
+    b = (3, 4)
+    prev = rng.random((n, n) + b) < 2.0 / n
+    adj = rng.random((n, n) + b) < 2.0 / n
+    active = rng.random((n,) + b) < 0.8
+    prev_active = rng.random((n,) + b) < 0.8
+
+    def measures(p, a, act, pact):
+        return (num_components(a, act), connectivity(a, act), neighbour_counts(a),
+                topology_change(p, a, act), topology(p, a, act), topology(p, a, act, pact))
+
+    args = (prev, adj, active, prev_active)
+    batched = jax.jit(measures)(*args)
+    one_at_a_time = measures
+    for _ in b:  # one episode's arrays inside, the batch axes last outside
+        one_at_a_time = jax.vmap(one_at_a_time, in_axes=-1, out_axes=-1)
+    chex.assert_trees_all_equal(batched, jax.jit(one_at_a_time)(*args))
+    chex.assert_shape(batched[0], b)

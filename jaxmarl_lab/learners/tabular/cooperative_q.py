@@ -296,15 +296,16 @@ class CooperativeQ:
             return state.q.at[agents, obs].set(entries)
         return state.q.at[agents, obs, action].set(entries)
 
-    def learn(self, state: CooperativeQState, obs, next_obs, reward, info, prev_adjacency,
-              active, t, attack_step, connectivity, update=None):
-        """Eq. 6-7 for the robots that decided, and the per-step measures (``connectivity``:
-        C(k) of the new neighbour graph, computed by the caller; ``update``: what
-        :meth:`_update` gives, if the caller has it)."""
+    def learn(self, state: CooperativeQState, obs, next_obs, reward, info, topology, t,
+              attack_step, connectivity, update=None):
+        """Eq. 6-7 for the robots that decided, and the per-step measures (``topology`` and
+        ``connectivity``: T(k) and C(k) of the new neighbour graph, which the caller computes
+        in the world's layout; ``update``: what :meth:`_update` gives, if the caller has
+        it)."""
         st = state.static
-        action, adjacency = info["action"], info["adjacency"]
+        action = info["action"]
         if update is None:
-            update = self._update(state, obs, next_obs, reward, action, adjacency,
+            update = self._update(state, obs, next_obs, reward, action, info["adjacency"],
                                   info["deciding"])
         entries, delta = update
         q = self._write(state, obs, action, entries)
@@ -314,7 +315,7 @@ class CooperativeQ:
                               network.consensus_fraction(action, deciding, 4), 0.0)
         measures = jnp.stack([
             connectivity,
-            network.topology(prev_adjacency, adjacency, active).astype(jnp.float32),
+            topology.astype(jnp.float32),
             reward.sum(),
             delta,
             jnp.where(any_deciding, network.action_sum(action, deciding), 0).astype(jnp.float32),
@@ -376,22 +377,29 @@ class CooperativeQ:
                 need, lambda: per_run(self.propose)(learner, k_act, obs, held, holding),
                 lambda: per_run(functools.partial(self.propose, draw=False))(
                     learner, k_act, obs, held, holding))
-            prev_adjacency = to_runs(world.adjacency)
+            prev_adjacency = world.adjacency
             t = to_runs(world.t)
             next_obs, world, reward, done, info = env.step(None, world, to_world(actions),
                                                            params)
             snapshot = {k: getattr(world, k) for k in SNAPSHOT} if snapshots else None
-            active = to_runs(world.active)
             attack = to_runs(jnp.broadcast_to(params.attack_step, world.t.shape))
             learner = learner.replace(key=key, step=learner.step + 1)
-            adjacency = to_runs(info["adjacency"])
-            # C(k) (log2 n boolean matrix squarings) is needed in the predator phase and for
-            # the traced episode only: skip it elsewhere (a real branch on the batched path)
-            needed = jnp.any(t >= attack) | jnp.any(learner.episode == learner.static
-                                                    .record_episode)
+            # T(k) and C(k) on the world's arrays as they are laid out (batch last, several
+            # times faster than vmapped over runs: metrics.network), each only where it is
+            # read (a real branch on the batched path): T(k) for the traced episode, C(k)
+            # (log2 n boolean matrix squarings) there and in the predator phase. The branch
+            # also keeps XLA from fusing the env's pairwise distances into T(k)'s row counts,
+            # which recomputed them in a scalar loop (10x the cost of T(k) on the matrices)
+            recording = jnp.any(learner.episode == learner.static.record_episode)
+            topology = jax.lax.cond(
+                recording,
+                lambda: network.topology(prev_adjacency, info["adjacency"], world.active),
+                lambda: jnp.zeros(t.shape, jnp.int32))
             connectivity = jax.lax.cond(
-                needed, lambda: per_run(network.connectivity)(adjacency, active),
-                lambda: jnp.ones(active.shape[:-1], jnp.float32))
+                recording | jnp.any(t >= attack),
+                lambda: network.connectivity(info["adjacency"], world.active),
+                lambda: jnp.ones(t.shape, jnp.float32))
+            adjacency = to_runs(info["adjacency"])
             next_obs, action = to_runs(next_obs), to_runs(info["action"])
             deciding, reward = to_runs(info["deciding"]), to_runs(reward)
             # no robot learns before the predators appear (two thirds of an episode): skip
@@ -405,7 +413,7 @@ class CooperativeQ:
             learner, measures = per_run(self.learn)(
                 learner, obs, next_obs, reward,
                 {"action": action, "adjacency": adjacency, "deciding": deciding},
-                prev_adjacency, active, t, attack, connectivity, update)
+                topology, t, attack, connectivity, update)
             ended = to_runs(done[0])
 
             def close(learner):
