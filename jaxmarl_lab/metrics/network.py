@@ -7,8 +7,8 @@ jittable and vmappable (callers vmap over runs and scan or vmap over steps). The
 measures (:func:`num_components`, :func:`connectivity`, :func:`topology_change`,
 :func:`topology`, :func:`neighbour_counts`) also take batch axes after the agent axes, the
 layout the flocking world steps in (``adj: [n, n, *b]``, ``active: [n, *b]``): on a CPU a
-batch of 1024 runs is several times faster that way than vmapped over a leading run axis,
-whose rows of n booleans XLA reduces one scalar loop at a time.
+batch of 1024 runs of 15 robots is 1.9x (C) and 3.7x (T) faster that way than vmapped over
+a leading run axis, whose rows of n booleans XLA reduces one scalar loop at a time.
 
 Every function takes an ``active: bool[n]`` mask: an inactive robot is not a vertex at all,
 it has no links, is not counted in n and scores zero.

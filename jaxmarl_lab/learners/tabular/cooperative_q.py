@@ -53,8 +53,10 @@ bits (resume included); docs/predator_flocking.md has the measurements.
 
 Work nobody reads is skipped by branches on the whole group (``lax.cond``), with the same
 bits: eq. 9's random draws where no robot that the env's ``may_decide`` lets take its
-proposal can explore or has an unsettled tie, and eq. 6-7 where no robot decides (before
-the predators appear). docs/benchmarks.md has what each saves.
+proposal can explore or has an unsettled tie, eq. 6-7 where no robot decides (before the
+predators appear), the topology change T(k) outside the traced episode (only the trace
+keeps it) and the connectivity C(k) outside it and the predator phase.
+docs/benchmarks.md has what each saves.
 """
 
 from __future__ import annotations
@@ -384,11 +386,11 @@ class CooperativeQ:
             snapshot = {k: getattr(world, k) for k in SNAPSHOT} if snapshots else None
             attack = to_runs(jnp.broadcast_to(params.attack_step, world.t.shape))
             learner = learner.replace(key=key, step=learner.step + 1)
-            # T(k) and C(k) on the world's arrays as they are laid out (batch last, several
-            # times faster than vmapped over runs: metrics.network), each only where it is
-            # read (a real branch on the batched path): T(k) for the traced episode, C(k)
-            # (log2 n boolean matrix squarings) there and in the predator phase. The branch
-            # also keeps XLA from fusing the env's pairwise distances into T(k)'s row counts,
+            # T(k) and C(k) on the world's arrays as they are laid out (batch last, 2-4x
+            # faster than vmapped over runs: metrics.network), each only where it is read (a
+            # real branch on the batched path): T(k) for the traced episode, C(k) (log2 n
+            # boolean matrix squarings) there and in the predator phase. The branch also
+            # keeps XLA from fusing the env's pairwise distances into T(k)'s row counts,
             # which recomputed them in a scalar loop (10x the cost of T(k) on the matrices)
             recording = jnp.any(learner.episode == learner.static.record_episode)
             topology = jax.lax.cond(
