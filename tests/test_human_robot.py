@@ -89,33 +89,38 @@ def test_robot_takes_the_entrywise_max_of_its_and_the_advisors_values():
     # alpha = 0 freezes the acting table's own update, leaving only eq. (4)
     learner, state, _ = setup(alpha0=1e-9)
     rng = np.random.default_rng(0)
-    shape = state.other.shape  # the layout of the allowed pairs (q_lambda.TableLayout)
+    shape = state.advisor_table.shape  # the layout of the allowed pairs (TableLayout)
     mine, advisor = (jnp.asarray(rng.normal(size=shape), jnp.float32) for _ in range(2))
-    state = state.replace(inner=state.inner.replace(q=mine[None]), other=advisor)
+    state = state.replace(inner=state.inner.replace(q=mine[None]), advisor_table=advisor)
     new, _ = step(learner, state)  # the robot acts
     np.testing.assert_allclose(learner.robot_table(new), np.maximum(mine, advisor), atol=1e-6)
-    np.testing.assert_allclose(new.other, advisor)  # the advisor's table is its own
-    # the advisor acts: its table stays, the robot's (stored) becomes the max
-    state = state.replace(process=jnp.int32(H.ADVISOR),
-                          inner=state.inner.replace(q=advisor[None]), other=mine)
-    new, _ = step(learner, state)
-    np.testing.assert_allclose(new.inner.q[0], advisor, atol=1e-6)
+    np.testing.assert_allclose(new.advisor_table, advisor)  # the advisor's table is its own
+    # the advisor acts: its table stays, the robot's becomes the max
+    new, _ = step(learner, state.replace(process=jnp.int32(H.ADVISOR)))
+    np.testing.assert_allclose(new.advisor_table, advisor, atol=1e-6)
     np.testing.assert_allclose(learner.robot_table(new), np.maximum(mine, advisor), atol=1e-6)
 
 
-def test_the_tables_swap_with_the_process_and_keep_their_values():
+def test_only_the_acting_process_learns_and_the_tables_keep_their_slots():
     learner, state, _ = setup(training_trials=0, collaboration_trials=2, testing_trials=1,
-                              threshold=1.0)
-    robot = jnp.full(state.other.shape, 2.0)
-    advisor = jnp.full(state.other.shape, 1.0)
-    state = state.replace(inner=state.inner.replace(q=robot[None]), other=advisor)
+                              threshold=1.0, alpha0=0.5)
+    robot = jnp.full(state.advisor_table.shape, -5.0)  # below anything a step can make
+    advisor = jnp.full(state.advisor_table.shape, -5.0)
+    state = state.replace(inner=state.inner.replace(q=robot[None]), advisor_table=advisor)
+    for process, learns in ((H.ROBOT, "robot"), (H.ADVISOR, "advisor")):
+        new, _ = step(learner, state.replace(process=jnp.int32(process)))
+        changed_robot = np.asarray(learner.robot_table(new)) != -5.0
+        changed_advisor = np.asarray(new.advisor_table) != -5.0
+        assert changed_robot.sum() == 1  # its own update, or eq. (4) from the advisor's
+        assert changed_advisor.sum() == (1 if learns == "advisor" else 0)
+    # a trial's end that calls the human changes who acts, not where the tables are
+    robot, advisor = jnp.full_like(robot, 2.0), jnp.full_like(advisor, 1.0)
+    state = state.replace(inner=state.inner.replace(q=robot[None]), advisor_table=advisor)
     new = learner._next_trial(state, jnp.bool_(True), TRIAL_U)  # L_ave = 0 < 1: called
     assert int(new.process) == H.ADVISOR
-    np.testing.assert_array_equal(new.inner.q[0], advisor)
-    np.testing.assert_array_equal(new.other, robot)
     np.testing.assert_array_equal(learner.robot_table(new), robot)
+    np.testing.assert_array_equal(new.advisor_table, advisor)
     kept = learner._next_trial(state, jnp.bool_(False), TRIAL_U)  # no trial ended: no change
-    np.testing.assert_array_equal(kept.inner.q[0], robot)
     assert int(kept.process) == H.ROBOT
 
 
@@ -138,15 +143,15 @@ def test_a_trials_first_action_comes_from_the_table_of_the_process_that_runs_it(
     advisor = layout.at(state.inner.q, centre, jnp.array([11])).set(1.0)[0]
     inner = state.inner.replace(q=robot, env_state=state.inner.env_state.replace(
         time=jnp.array([99])))  # the trial's last step (max_steps 100)
-    new, _ = step(learner, state.replace(inner=inner, other=advisor))
+    new, _ = step(learner, state.replace(inner=inner, advisor_table=advisor))
     assert int(new.inner.episode[0]) == 1 and int(new.process) == process
     assert int(new.inner.obs[0]) == 0 and int(new.inner.action[0]) == first
 
 
 def test_the_runners_groups_count_only_the_tables_a_step_passes_over():
     """The runner sizes CPU groups by ``working_set_bytes``: Q(lambda)'s Q and trace (the
-    counts are touched at one entry a step), plus the other process's table, plus both
-    counts where the adaptive rate swaps them with the tables."""
+    counts are touched at one entry a step), plus the advisor's table, plus both counts
+    where the adaptive rate selects the acting one with the table."""
     learner, state, _ = setup()
     inner = state.inner
     assert learner.q.working_set_bytes(inner) == inner.q.nbytes + inner.trace.nbytes

@@ -122,9 +122,10 @@ class AdvisorHyper:
 @struct.dataclass
 class HumanRobotState:
     key: jax.Array
-    inner: QLambdaState  # the acting process: its table is inner.q[0], its c(s, a) count[0]
-    other: jax.Array  # the table of the process not acting, laid out as inner.q[0]
-    other_count: jax.Array  # its c(s, a)
+    inner: QLambdaState  # the robot's table is inner.q[0], its c(s, a) count[0]; the
+    # trace is the acting process's (traces end with each trial)
+    advisor_table: jax.Array  # the advisor's table, laid out as inner.q[0]
+    advisor_count: jax.Array  # its c(s, a)
     process: jax.Array  # int32: who runs the current trial
     robot_params: Any  # the env's original settings
     intervened: jax.Array  # bool[T]: the advisor ran trial t
@@ -200,8 +201,8 @@ class HumanRobotCQLambda:
         return HumanRobotState(
             key=key,
             inner=inner,
-            other=zeros,
-            other_count=zeros,
+            advisor_table=zeros,
+            advisor_count=zeros,
             process=jnp.int32(ROBOT),
             robot_params=params,
             intervened=jnp.zeros(trials, bool),
@@ -215,24 +216,47 @@ class HumanRobotCQLambda:
         """One step of the acting process (``env_key`` and ``u`` as in
         :meth:`QLambda.update`) and, where its trial ended, the next trial's setup from
         ``u_trial`` (:meth:`_next_trial`), before the next action is chosen: the first
-        action of a trial comes from the table of the process that runs it."""
-        inner, pending, step_metrics = self.q.learn(state.inner, env_key)
-        # eq. (4): the robot's values are the max of its own and the advisor's, every step;
-        # the robot's table is the acting one or the other one.
+        action of a trial comes from the table of the process that runs it.
+
+        The two tables keep their slots (the robot's in ``inner``, the advisor's beside it)
+        and the acting one is selected for the step: tables that swapped places at a
+        trial's end were a select of each from the other, which XLA could not write in
+        place, so it copied three tables at every step."""
         robot_acts = state.process == ROBOT
-        acting = inner.q[0]
-        robot = jnp.maximum(acting, state.other)
-        inner = inner.replace(q=jnp.where(robot_acts, robot, acting)[None])
-        other = jnp.where(robot_acts, state.other, robot)
+        inner, pending, step_metrics = self.q.learn(self._acting(state, robot_acts), env_key)
+        own = inner.q[0]  # the acting process's table after its update
         ended = inner.episode[0] > state.inner.episode[0]
-        state = self._next_trial(state.replace(inner=inner, other=other), ended, u_trial)
-        return state.replace(inner=self.q.choose(state.inner, pending, u)), step_metrics
+        # eq. (4): the robot's values are the max of its own and the advisor's, every step.
+        # The advisor's table is written first and read back: where the robot acts it is
+        # the one it was, so each table is written in place.
+        advisor = jnp.where(robot_acts, state.advisor_table, own)
+        robot = jnp.maximum(jnp.where(robot_acts, own, state.inner.q[0]), advisor)
+        count, advisor_count = inner.count, state.advisor_count
+        if inner.static.learning_rate == "adaptive":  # c(s, a) is per process too
+            count = jnp.where(robot_acts, inner.count, state.inner.count)
+            advisor_count = jnp.where(robot_acts, state.advisor_count, inner.count[0])
+        state = state.replace(inner=inner.replace(q=robot[None], count=count),
+                              advisor_table=advisor, advisor_count=advisor_count)
+        state = self._next_trial(state, ended, u_trial)
+        chosen = self.q.choose(self._acting(state, state.process == ROBOT), pending, u)
+        return state.replace(inner=chosen.replace(q=state.inner.q, count=state.inner.count)), \
+            step_metrics
+
+    @staticmethod
+    def _acting(state: HumanRobotState, robot_acts) -> QLambdaState:
+        """``state.inner`` with the table of the process that acts, and with the adaptive
+        rate its counts (with the constant rate one count serves both)."""
+        inner = state.inner
+        inner = inner.replace(q=jnp.where(robot_acts, inner.q, state.advisor_table[None]))
+        if inner.static.learning_rate == "adaptive":
+            inner = inner.replace(
+                count=jnp.where(robot_acts, inner.count, state.advisor_count[None]))
+        return inner
 
     def _next_trial(self, state: HumanRobotState, ended, u):
-        """At a trial's end: decide who runs the next trial (eq. 5-6), swap the tables if
-        that is the other process and set its settings; ``u``: the human's two uniforms
-        (:func:`suggest`). (Computed every step, as a vmapped branch would be, and kept only
-        where a trial ended.)"""
+        """At a trial's end: decide who runs the next trial (eq. 5-6) and set its settings;
+        ``u``: the human's two uniforms (:func:`suggest`). (Computed every step, as a
+        vmapped branch would be, and kept only where a trial ended.)"""
         inner = state.inner
         t = inner.episode[0]  # trials completed = index of the next one
         training, collaboration, _ = state.stages
@@ -240,29 +264,15 @@ class HumanRobotCQLambda:
         collaborating = (t >= training) & (t < training + collaboration)
         call = ended & collaborating & (l_ave < state.advisor.threshold)
         process = jnp.where(ended, jnp.where(call, ADVISOR, ROBOT), state.process)
-        swap = process != state.process
-
         settings = jnp.where(call, suggest(u[:2], state.advisor),
                              _settings(state.robot_params))
-        acting, other = inner.q[0], state.other
-        count, other_count = inner.count[0], state.other_count
-        if inner.static.learning_rate == "adaptive":  # c(s, a) is per process too
-            count, other_count = (jnp.where(swap, other_count, count),
-                                  jnp.where(swap, count, other_count))
         old = _settings(inner.env_params)
         params = inner.env_params.replace(amplitude=jnp.where(ended, settings[0], old[0]),
                                           speeds=jnp.where(ended, settings[1:], old[1:]))
-        inner = inner.replace(
-            q=jnp.where(swap, other, acting)[None],
-            count=count[None],
-            env_params=params,
-        )
         trials = state.intervened.shape[0]
         slot = jnp.where(ended & (t < trials), t, trials)  # out of range: no write
         return state.replace(
-            inner=inner,
-            other=jnp.where(swap, acting, other),
-            other_count=other_count,
+            inner=inner.replace(env_params=params),
             process=process,
             intervened=state.intervened.at[slot].set(call, mode="drop"),
             settings=state.settings.at[slot].set(settings, mode="drop"),
@@ -271,7 +281,7 @@ class HumanRobotCQLambda:
     def robot_table(self, state: HumanRobotState) -> jax.Array:
         """The robot's Q table (it already holds the max with the advisor's), laid out as
         ``inner.q[0]`` (:class:`TableLayout`)."""
-        return jnp.where(state.process == ROBOT, state.inner.q[0], state.other)
+        return state.inner.q[0]
 
     def q_table(self, state: HumanRobotState) -> jax.Array:
         """``[1, S, A]``, as :meth:`QLambda.q_table`: the robot's Q table (0 at the pairs
@@ -301,17 +311,17 @@ class HumanRobotCQLambda:
 
     def act(self, state: HumanRobotState, obs, key=None):
         """The robot's greedy action (its table includes the advisor's values)."""
-        return self.q.act(state.inner.replace(q=self.robot_table(state)[None]), obs, key)
+        return self.q.act(state.inner, obs, key)
 
     def progress(self, state: HumanRobotState):
         return self.q.progress(state.inner)
 
     def working_set_bytes(self, state: HumanRobotState) -> int:
-        """Q(lambda)'s, the other process's table (eq. (4)'s max and the swap) and, with
-        the adaptive rate, the two counts that the swap passes over."""
-        swapped = (state.inner.count.nbytes + state.other_count.nbytes
-                   if state.inner.static.learning_rate == "adaptive" else 0)
-        return self.q.working_set_bytes(state.inner) + state.other.nbytes + swapped
+        """Q(lambda)'s, the advisor's table (eq. (4)'s max and the acting table's select)
+        and, with the adaptive rate, the two counts that the select passes over."""
+        selected = (state.inner.count.nbytes + state.advisor_count.nbytes
+                    if state.inner.static.learning_rate == "adaptive" else 0)
+        return self.q.working_set_bytes(state.inner) + state.advisor_table.nbytes + selected
 
     def summarize(self, state: HumanRobotState) -> dict:
         return {"num_runs": int(np.asarray(state.process).shape[0]),
