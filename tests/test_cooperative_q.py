@@ -153,6 +153,29 @@ def test_ties_keep_the_held_action_once_decided():
     assert len({tuple(np.asarray(x)) for x in fresh}) > 1  # random before a first decision
 
 
+def test_the_traced_episode_keeps_t_and_c_of_its_neighbour_graphs():
+    """The chunk computes T(k) and C(k) on the world's batch-last arrays under a branch on
+    the traced episode: the trace holds the measures of the neighbour matrices rebuilt from
+    every iteration's positions (the previous one from the world before the step)."""
+    from jaxmarl_lab.dynamics.flocking import neighbours
+    from jaxmarl_lab.metrics import network
+
+    cfg = small_cfg({"id": "cooperative_q"}, runs=2)
+    state = init_states(cfg)
+    r_a = float(state.env_params.flocking.r_a[0])
+    before = jnp.moveaxis(state.env_state.adjacency, 0, -1)  # [n, n, runs]
+    new, frames = jax.jit(cfg.learner_spec.learner.episode_frames)(state)  # episode 0
+    adj = jax.vmap(lambda px, py, act: neighbours(px, py, act, r_a))(
+        frames["px"], frames["py"], frames["active"])  # [steps, n, n, runs]
+    prev = jnp.concatenate([before[None], adj[:-1]])
+    topology = jax.vmap(network.topology)(prev, adj, frames["active"])  # [steps, runs]
+    connectivity = jax.vmap(network.connectivity)(adj, frames["active"])
+    trace = np.asarray(new.trace)  # [runs, steps, len(TRACE)]
+    np.testing.assert_array_equal(trace[:, :, 1], np.asarray(topology).T)
+    np.testing.assert_array_equal(trace[:, :, 0], np.asarray(connectivity).T)
+    assert trace[:, :, 1].sum() > 0  # the graph did change
+
+
 @pytest.mark.slow
 def test_run_batched_chunk_equals_vmapped_chunk_to_rounding():
     """The two layouts sum in different orders; the flock is chaotic, so they agree to float

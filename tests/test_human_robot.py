@@ -122,6 +122,16 @@ def test_only_the_acting_process_learns_and_the_tables_keep_their_slots():
     np.testing.assert_array_equal(new.advisor_table, advisor)
     kept = learner._next_trial(state, jnp.bool_(False), TRIAL_U)  # no trial ended: no change
     assert int(kept.process) == H.ROBOT
+    # with the adaptive rate each process counts its own visits; with the constant one a
+    # single count serves both and the advisor's stays 0
+    for rate in ("adaptive", "constant"):
+        counted, fresh, _ = setup(learning_rate=rate)
+        for process in (H.ROBOT, H.ADVISOR):
+            new, _ = step(counted, fresh.replace(process=jnp.int32(process)))
+            robot_visits = float(new.inner.count.sum())
+            advisor_visits = float(new.advisor_count.sum())
+            own = process == H.ROBOT or rate == "constant"
+            assert (robot_visits, advisor_visits) == ((1.0, 0.0) if own else (0.0, 1.0))
 
 
 def _protocol(runs=24, seed=0, **learner):

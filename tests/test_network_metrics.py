@@ -221,3 +221,11 @@ def test_batch_axes_after_the_agent_axes_match_one_episode_at_a_time(n):
         one_at_a_time = jax.vmap(one_at_a_time, in_axes=-1, out_axes=-1)
     chex.assert_trees_all_equal(batched, jax.jit(one_at_a_time)(*args))
     chex.assert_shape(batched[0], b)
+
+
+def test_batch_axes_that_do_not_match_are_refused():
+    # active [n] against adj [n, n, n]: broadcasting would pair every robot with a run
+    with pytest.raises(ValueError, match="does not match"):
+        num_components(jnp.zeros((3, 3, 3), bool), jnp.ones(3, bool))
+    with pytest.raises(ValueError, match="does not match"):
+        topology(jnp.zeros((3, 3)), jnp.zeros((3, 3, 3), bool), jnp.ones(3, bool))

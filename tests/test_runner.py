@@ -292,3 +292,22 @@ def test_a_checkpoint_of_another_state_layout_is_a_one_sentence_error(tmp_path):
     assert meta["chunk"] == 1 and float(state["q"].sum()) == 0.0
     with pytest.raises(ConfigError, match="another layout"):
         checkpoint.restore(mgr, {"q": jnp.ones(3), "returns": jnp.ones(2)})
+
+
+@pytest.mark.parametrize("local", [False, True], ids=["orbax", "process-local npz"])
+def test_a_checkpoint_whose_fields_were_renamed_is_refused_not_read_by_position(
+        tmp_path, local):
+    # the same leaves, shapes and order under other names (a learner's state whose fields
+    # changed meaning): read by position they would land in the wrong fields
+    import jax.numpy as jnp
+
+    from jaxmarl_lab.core.errors import ConfigError
+
+    directory = tmp_path / "checkpoints"
+    mgr = (checkpoint.ProcessLocalManager(directory.absolute(), 2) if local
+           else checkpoint.manager(directory, 2))
+    checkpoint.save(mgr, 1, {"other": jnp.zeros(3), "q": jnp.ones(3)}, {"chunk": 1})
+    state, _ = checkpoint.restore(mgr, {"other": jnp.ones(3), "q": jnp.zeros(3)})
+    assert float(state["q"].sum()) == 3.0
+    with pytest.raises(ConfigError, match="another layout"):
+        checkpoint.restore(mgr, {"advisor": jnp.ones(3), "q": jnp.zeros(3)})

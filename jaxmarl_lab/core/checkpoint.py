@@ -80,11 +80,13 @@ class ProcessLocalManager:
         return steps[-1] if steps else None
 
     def save(self, step: int, state: Any, meta: dict) -> None:
-        arrays = {f"leaf{k}": np.asarray(jax.device_get(x))
-                  for k, x in enumerate(jax.tree.leaves(state))}
+        leaves = jax.tree_util.tree_flatten_with_path(state)[0]
+        arrays = {f"leaf{k}": np.asarray(jax.device_get(x)) for k, (_, x) in enumerate(leaves)}
+        paths = [jax.tree_util.keystr(path) for path, _ in leaves]
         tmp = self.directory / f".{step}.npz.tmp"
         with open(tmp, "wb") as f:
-            np.savez(f, meta=np.asarray(json.dumps(meta)), **arrays)
+            np.savez(f, meta=np.asarray(json.dumps(meta)), paths=np.asarray(json.dumps(paths)),
+                     **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.directory / f"{step}.npz")
@@ -92,9 +94,17 @@ class ProcessLocalManager:
             (self.directory / f"{old}.npz").unlink(missing_ok=True)
 
     def restore(self, step: int, like: Any) -> tuple[Any, dict]:
-        leaves, treedef = jax.tree.flatten(like)
+        """``step``'s state in the structure of ``like``; a file whose leaf paths (field
+        names) differ from ``like``'s is refused as orbax refuses it, not read by position
+        into other fields (files written before the paths were stored are checked by leaf
+        count only)."""
+        with_paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+        leaves = [x for _, x in with_paths]
         with np.load(self.directory / f"{step}.npz") as data:
-            if len(data.files) - 1 != len(leaves):
+            stored = [f for f in data.files if f.startswith("leaf")]
+            paths = [jax.tree_util.keystr(path) for path, _ in with_paths]
+            if len(stored) != len(leaves) or (
+                    "paths" in data.files and json.loads(str(data["paths"])) != paths):
                 raise ValueError("tree structures do not match")
             out = [jnp.asarray(data[f"leaf{k}"], dtype=x.dtype) for k, x in enumerate(leaves)]
             meta = json.loads(str(data["meta"]))

@@ -10,8 +10,8 @@ layout the flocking world steps in (``adj: [n, n, *b]``, ``active: [n, *b]``): o
 batch of 1024 runs of 15 robots is 1.9x (C) and 3.7x (T) faster that way than vmapped over
 a leading run axis, whose rows of n booleans XLA reduces one scalar loop at a time.
 
-Every function takes an ``active: bool[n]`` mask: an inactive robot is not a vertex at all,
-it has no links, is not counted in n and scores zero.
+Every function takes an ``active: bool[n]`` mask (``[n, *b]`` with batch axes): an inactive
+robot is not a vertex at all, it has no links, is not counted in n and scores zero.
 
 Readings:
 
@@ -40,6 +40,15 @@ def _eye(n: int, like) -> jnp.ndarray:
     """``[n, n, 1, ...]``: the identity, broadcast over ``like``'s batch axes (after its
     first)."""
     return jnp.eye(n, dtype=bool).reshape((n, n) + (1,) * (jnp.ndim(like) - 1))
+
+
+def _check_axes(adj, active) -> None:
+    """``adj [n, n, *b]`` and ``active [n, *b]`` with the same batch axes: other shapes
+    would broadcast into a wrong answer."""
+    n, batch = jnp.shape(active)[0], jnp.shape(active)[1:]
+    if jnp.shape(adj) != (n, n, *batch):
+        raise ValueError(f"adjacency of shape {jnp.shape(adj)} does not match an active mask "
+                         f"of shape {jnp.shape(active)}: expected {(n, n, *batch)}")
 
 
 def _pair_mask(active, prev_active=None):
@@ -72,6 +81,7 @@ def num_components(adj, active) -> jnp.ndarray:
     ``W = ceil(n / 32)`` uint32 words, so a squaring is an OR of rows, n^2 W word operations
     rather than an n^3 matrix product: 7x faster for 15 robots x 1024 runs on a CPU, where
     C(k) of every predator-phase step cost more than the env step itself."""
+    _check_axes(adj, active)
     active = jnp.asarray(active, bool)
     n, tail = active.shape[0], (1,) * (active.ndim - 1)
     words_n = (n + 31) // 32
@@ -123,6 +133,8 @@ def topology_change(prev_adj, adj, active, prev_active=None) -> jnp.ndarray:
     when the set changed; else 0. Zero for inactive robots. ``prev_adj`` is masked by
     ``prev_active`` (default ``active``): with the default a robot that dropped out is simply
     not a vertex at either step; pass the previous mask to count its departure as a change."""
+    _check_axes(prev_adj, active)
+    _check_axes(adj, active)
     active = jnp.asarray(active, bool)
     prev = jnp.asarray(prev_adj, bool) & _pair_mask(active if prev_active is None
                                                      else prev_active)

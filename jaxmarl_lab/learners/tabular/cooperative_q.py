@@ -386,7 +386,7 @@ class CooperativeQ:
             snapshot = {k: getattr(world, k) for k in SNAPSHOT} if snapshots else None
             attack = to_runs(jnp.broadcast_to(params.attack_step, world.t.shape))
             learner = learner.replace(key=key, step=learner.step + 1)
-            # T(k) and C(k) on the world's arrays as they are laid out (batch last, 2-4x
+            # T(k) and C(k) on the world's arrays as they are laid out (batch last, 1.9-3.7x
             # faster than vmapped over runs: metrics.network), each only where it is read (a
             # real branch on the batched path): T(k) for the traced episode, C(k) (log2 n
             # boolean matrix squarings) there and in the predator phase. The branch also

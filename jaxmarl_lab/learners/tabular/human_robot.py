@@ -122,10 +122,11 @@ class AdvisorHyper:
 @struct.dataclass
 class HumanRobotState:
     key: jax.Array
-    inner: QLambdaState  # the robot's table is inner.q[0], its c(s, a) count[0]; the
-    # trace is the acting process's (traces end with each trial)
+    inner: QLambdaState  # the robot's table is inner.q[0]; count[0] is the robot's c(s, a)
+    # with the adaptive rate, both processes' visits with the constant one (unread there);
+    # the trace is the acting process's (traces end with each trial)
     advisor_table: jax.Array  # the advisor's table, laid out as inner.q[0]
-    advisor_count: jax.Array  # its c(s, a)
+    advisor_count: jax.Array  # its c(s, a) with the adaptive rate (0 with the constant one)
     process: jax.Array  # int32: who runs the current trial
     robot_params: Any  # the env's original settings
     intervened: jax.Array  # bool[T]: the advisor ran trial t

@@ -407,7 +407,7 @@ class QLambda:
         """The env step and the update of the tables and records, all but the next action
         and the trace's decay (:meth:`choose`, which needs the returned ``Pending``). Apart
         so a wrapper can change the tables an episode's first action is chosen from (the
-        human-robot learner swaps in the process that runs the next trial)."""
+        human-robot learner selects the table of the process that runs the next trial)."""
         env, st, hp = state.env, state.static, state.hyper
         agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
         learning = self.learning(state)
