@@ -183,6 +183,24 @@ def test_matches_a_plain_reference_implementation(options):
     np.testing.assert_allclose(np.asarray(state.q), q_ref, atol=2e-5)
 
 
+@pytest.mark.parametrize("collaborators", [[[1, 2], [], []], [[], [0, 2], [1]]])
+def test_a_chunk_of_split_tables_equals_the_updates_on_the_whole_tables(collaborators):
+    """``train_chunk`` carries the readers' tables and the others' as two buffers
+    (``CarriedTables``; the second set has a reader reading a reader, and agents out of
+    order); ``update`` stepped on the ``[N, S, A]`` tables gives the same bits."""
+    learner, state = setup("cq_lambda", num_agents=3, map="S...\n.#..\n...T", epsilon=0.3,
+                           collaborators=collaborators, steps_per_chunk=120)
+    chunked, _ = jax.jit(learner.train_chunk)(state)
+    keys, u = learner.chunk_draws(state)
+    one_step = jax.jit(learner.update)
+    for t in range(120):
+        state, _ = one_step(state, keys[t], u[t])
+    assert int(state.episode.min()) >= 2
+    assert float(jnp.abs(state.q).max()) > 0
+    for a, b in zip(jax.tree.leaves(chunked), jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_inactive_collaborator_is_not_read():
     env, params = jaxmarl_lab.make("gridworld", num_agents=2, num_active=1)
     spec = learner_spec("cq_lambda")

@@ -229,14 +229,17 @@ class HumanRobotCQLambda:
         ended = inner.episode[0] > state.inner.episode[0]
         # eq. (4): the robot's values are the max of its own and the advisor's, every step.
         # The advisor's table is written first and read back: where the robot acts it is
-        # the one it was, so each table is written in place.
+        # the one it was, so each table is written in place. As `.at[0].max` the robot's
+        # new table is a buffer that choose's row reads read; as `jnp.maximum` XLA fused the
+        # max into those reads, which then read the old tables after their in-place writes,
+        # and it copied the robot's table and the trace at every step (docs/benchmarks.md).
         advisor = jnp.where(robot_acts, state.advisor_table, own)
-        robot = jnp.maximum(jnp.where(robot_acts, own, state.inner.q[0]), advisor)
+        robot = jnp.where(robot_acts, inner.q, state.inner.q).at[0].max(advisor)
         count, advisor_count = inner.count, state.advisor_count
         if inner.static.learning_rate == "adaptive":  # c(s, a) is per process too
             count = jnp.where(robot_acts, inner.count, state.inner.count)
             advisor_count = jnp.where(robot_acts, state.advisor_count, inner.count[0])
-        state = state.replace(inner=inner.replace(q=robot[None], count=count),
+        state = state.replace(inner=inner.replace(q=robot, count=count),
                               advisor_table=advisor, advisor_count=advisor_count)
         state = self._next_trial(state, ended, u_trial)
         chosen = self.q.choose(self._acting(state, state.process == ROBOT), pending, u)

@@ -227,6 +227,59 @@ class TableLayout:
         return table if self.index is None else table[..., jnp.asarray(self.index)]
 
 
+@dataclasses.dataclass(frozen=True)
+class CarriedTables:
+    """The Q tables as a chunk's scan carries them: two buffers, the tables of the agents that
+    read others through eq. (4) (``Static.readers``) and those of the rest.
+
+    Why: in one ``[N, ...]`` buffer a reader's new table reads other agents' entries of the
+    buffer being written, so XLA could not write the step's update in place: it wrote a new
+    table and copied all N back into the carry at every step (grid-world CQ(lambda), 1.3-1.6x
+    of a step, docs/benchmarks.md). Split, a reader reads the other buffer and both are
+    written in place. A reader that reads another reader still reads its own buffer, which
+    XLA may then copy (the readers' tables only). :meth:`QLambda.train_chunk` splits before
+    its scan and joins after it; :meth:`QLambda.learn` and :meth:`QLambda.choose` take either
+    form and return the one they were given."""
+
+    groups: tuple[tuple[int, ...], tuple[int, ...]]  # (readers, rest), agents ascending
+
+    @classmethod
+    def of(cls, static: Static) -> CarriedTables:
+        readers = tuple(i for i, others in enumerate(static.readers) if others)
+        return cls((readers, tuple(i for i in range(len(static.readers)) if i not in readers)))
+
+    @staticmethod
+    def take(x: jax.Array, agents: tuple[int, ...]) -> jax.Array:
+        """``x[agents]`` along the leading axis, a slice where the agents are consecutive."""
+        first = agents[0] if agents else 0
+        if agents == tuple(range(first, first + len(agents))):
+            return x[first:first + len(agents)]
+        return x[np.asarray(agents)]
+
+    def split(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return tuple(self.take(x, g) for g in self.groups)
+
+    def join(self, parts) -> jax.Array:
+        """``[N, ...]`` in agent order."""
+        order = np.argsort(np.concatenate([np.asarray(g, int) for g in self.groups]))
+        joined = jnp.concatenate(parts)
+        return joined if (order == np.arange(len(order))).all() else joined[order]
+
+    def slot(self, agent: int) -> tuple[int, int]:
+        """(buffer, position in it) of an agent's table."""
+        group = 0 if agent in self.groups[0] else 1
+        return group, self.groups[group].index(agent)
+
+    def rows(self, layout: TableLayout, parts, s: jax.Array) -> jax.Array:
+        """``[N, A]``: :meth:`TableLayout.rows` of the split tables."""
+        return self.join([layout.rows(p, self.take(s, g)) for p, g in zip(parts, self.groups)])
+
+    def entries(self, layout: TableLayout, parts, s: jax.Array, a: jax.Array) -> jax.Array:
+        """``[N]``: each agent's entry at ``(s, a)`` of the split tables."""
+        return self.join([layout.at(p, self.take(s, g), self.take(a, g)).get()
+                          for p, g in zip(parts, self.groups)])
+
+
 @struct.dataclass
 class Pending:
     """What :meth:`QLambda.choose` needs of the step :meth:`QLambda.learn` took."""
@@ -410,16 +463,17 @@ class QLambda:
         human-robot learner selects the table of the process that runs the next trial)."""
         env, st, hp = state.env, state.static, state.hyper
         agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
+        carried = CarriedTables.of(st)
+        parts = state.q if isinstance(state.q, tuple) else carried.split(state.q)
         learning = self.learning(state)
         s, a = state.obs, state.action
         obs, env_state, reward, done, info = env.step(env_key, state.env_state, a,
                                                       state.env_params)
         s_next = info["final_obs"]
-        q = state.q
-        next_rows = layout.rows(q, s_next)  # Q_i(s', .) before the update
+        next_rows = carried.rows(layout, parts, s_next)  # Q_i(s', .) before the update
         best_next = mask_invalid(next_rows, self.valid_actions(env, s_next)).max(-1)
         bootstrap = jnp.where(info["terminated"], 0.0, hp.gamma * best_next)
-        delta = reward + bootstrap - layout.at(q, s, a).get()
+        delta = reward + bootstrap - carried.entries(layout, parts, s, a)
         delta = jnp.where(learning, delta, 0.0)
 
         # Traces are kept rate-weighted, w = alpha(s, a) e(s, a), so an update reads two dense
@@ -443,21 +497,30 @@ class QLambda:
             w = layout.at(w, s, a).set(jnp.where(learning, alpha, layout.at(w, s, a).get()))
         else:
             w = layout.at(w, s, a).add(jnp.where(learning, alpha, 0.0))
-        q_own = q + layout.per_entry(delta) * w  # = q for agents not learning (delta 0)
+        # Q + delta alpha e, per buffer of CarriedTables (= Q for agents not learning: delta 0)
+        own = [p + layout.per_entry(carried.take(delta, g)) * carried.take(w, g)
+               for p, g in zip(parts, carried.groups)]
+        readers, rest = carried.groups
+        new_rest = jnp.where(layout.per_entry(carried.take(learning, rest)), own[1], parts[1])
+
+        def updated(j):
+            """Agent j's table after its own update (the values eq. (4) reads)."""
+            buffer, k = carried.slot(j)
+            return own[0][k] if buffer == 0 else new_rest[k]
+
         # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators
-        # (inactive agents, off the team mask, have no table worth reading). Every agent's
-        # own update is element-wise, so XLA writes it in place; then the tables of the agents
-        # that read others (static: Static.readers) are replaced, each computed from the
-        # updated tables before any is written. A max over all agents in one pass read other
-        # agents' entries, so XLA wrote a new table and copied it back into the scan's carry at
-        # every step (1.4x slower for grid-world CQ(lambda), docs/benchmarks.md).
+        # (inactive agents, off the team mask, have no table worth reading), all from the
+        # tables after their own updates. As `.at[k].max`, XLA writes the readers' buffer in
+        # place and the greedy check below reads it; as a new array of maxima it fused the max
+        # into the check's row reads, which then read the old tables after their in-place
+        # writes, and XLA copied Q and the trace at every step (docs/benchmarks.md).
         share = hp.share & state.env_state.active[None, :]
-        rows = [(i, jnp.where(learning[i], functools.reduce(jnp.maximum, [q_own[i]] + [
-                    jnp.where(share[i, j], q_own[j], -jnp.inf) for j in others]), q[i]))
-                for i, others in enumerate(st.readers) if others]
-        q_new = jnp.where(layout.per_entry(learning), q_own, q)
-        for i, row in rows:
-            q_new = q_new.at[i].set(row)
+        new_read = own[0]
+        for k, i in enumerate(readers):
+            new_read = new_read.at[k].max(functools.reduce(jnp.maximum, [
+                jnp.where(learning[i] & share[i, j], updated(j), -jnp.inf)
+                for j in st.readers[i]]))
+        new_parts = (new_read, new_rest)
 
         # Episode bookkeeping for agents whose episode just ended.
         episode_length = state.episode_length + learning
@@ -475,14 +538,14 @@ class QLambda:
         lengths = record(state.lengths, episode_length)
         returns = record(state.returns, episode_return)
         episode_info = {k: record(v, info[k]) for k, v in state.episode_info.items()}
-        greedy_optimal = record(state.greedy_optimal,
-                                self._greedy_optimal(env, layout.dense(q_new)))
+        greedy_optimal = record(state.greedy_optimal, carried.join(
+            [self._greedy_optimal(env, layout.dense(p)) for p in new_parts]))
 
         new = state.replace(
             step=state.step + 1,
             env_state=env_state,
             obs=obs,
-            q=q_new,
+            q=new_parts if isinstance(state.q, tuple) else carried.join(new_parts),
             trace=w,
             count=count,
             last_episode=last_episode,
@@ -518,7 +581,7 @@ class QLambda:
         p = pending
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start
         # (state.obs is s' if not done), from the tables as they are now.
-        rows = jnp.where(p.done[:, None], layout.rows(state.q, state.obs), p.next_rows)
+        rows = jnp.where(p.done[:, None], self._rows(state, state.obs), p.next_rows)
         action = self._select(st, u, rows, hp, state.episode, self.valid_actions(env, state.obs))
         greedy_next = p.next_rows[agents, action] >= p.best_next
         keep = p.learning & ~p.done & greedy_next
@@ -528,6 +591,14 @@ class QLambda:
             w = layout.at(w, p.s, p.a).multiply(jnp.where(p.learning, ratio, 1.0))
         finished = ~p.learning.any()  # a finished run stands still (see learn)
         return state.replace(action=jnp.where(finished, state.action, action), trace=w)
+
+    @staticmethod
+    def _rows(state: QLambdaState, s) -> jax.Array:
+        """``[N, A]``: each agent's Q row at ``s[N]``, the tables split or not."""
+        layout = TableLayout.of(state.env)
+        if isinstance(state.q, tuple):
+            return CarriedTables.of(state.static).rows(layout, state.q, s)
+        return layout.rows(state.q, s)
 
     @staticmethod
     def _greedy_optimal(env, q):
@@ -556,8 +627,11 @@ class QLambda:
 
     def train_chunk(self, state: QLambdaState):
         start_episode = state.episode
-        state, per_step = jax.lax.scan(lambda carry, xs: self.update(carry, *xs), state,
-                                       self.chunk_draws(state))
+        carried = CarriedTables.of(state.static)
+        draws = self.chunk_draws(state)
+        state, per_step = jax.lax.scan(lambda carry, xs: self.update(carry, *xs),
+                                       state.replace(q=carried.split(state.q)), draws)
+        state = state.replace(q=carried.join(state.q))
         steps = per_step["learning_steps"].sum(0)
         last = jnp.clip(state.episode - 1, 0, state.static.n_episodes - 1)
         agents = jnp.arange(state.q.shape[0])
