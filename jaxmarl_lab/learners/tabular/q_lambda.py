@@ -234,12 +234,12 @@ class CarriedTables:
 
     Why: in one ``[N, ...]`` buffer a reader's new table reads other agents' entries of the
     buffer being written, so XLA could not write the step's update in place: it wrote a new
-    table and copied all N back into the carry at every step (grid-world CQ(lambda), 1.3-1.6x
-    of a step, docs/benchmarks.md). Split, a reader reads the other buffer and both are
-    written in place. A reader that reads another reader still reads its own buffer, which
-    XLA may then copy (the readers' tables only). :meth:`QLambda.train_chunk` splits before
-    its scan and joins after it; :meth:`QLambda.learn` and :meth:`QLambda.choose` take either
-    form and return the one they were given."""
+    table and copied all N back into the carry at every step (grid-world CQ(lambda) is
+    1.33-1.58x faster without, docs/benchmarks.md). Split, a reader reads the other buffer
+    and both are written in place. A reader that reads another reader still reads its own
+    buffer, which XLA may then copy (the readers' tables only). :meth:`QLambda.train_chunk`
+    splits before its scan and joins after it; :meth:`QLambda.learn` and
+    :meth:`QLambda.choose` take either form and return the one they were given."""
 
     groups: tuple[tuple[int, ...], tuple[int, ...]]  # (readers, rest), agents ascending
 
