@@ -171,6 +171,11 @@ def reference_run(state, learner, steps, gamma, lam, alpha0, adaptive, count_mod
     {"learning_rate": "adaptive", "count": "episodes", "traces": "accumulating"},
     {"learning_rate": "constant", "alpha0": 0.3, "count": "visits", "traces": "replacing"},
     {"learning_rate": "adaptive", "count": "episodes", "traces": "replacing"},
+    # readers that read readers, the agents' tables in two buffers out of order (CarriedTables)
+    {"learning_rate": "adaptive", "count": "visits", "traces": "accumulating",
+     "collaborators": [[], [0, 2], [1]]},
+    {"learning_rate": "adaptive", "count": "visits", "traces": "accumulating",
+     "collaborators": [[1], [2], [0]]},
 ])
 def test_matches_a_plain_reference_implementation(options):
     learner, state = setup("cq_lambda", num_agents=3, map="S...\n.#..\n...T", epsilon=0.3,
@@ -199,6 +204,28 @@ def test_a_chunk_of_split_tables_equals_the_updates_on_the_whole_tables(collabor
     assert float(jnp.abs(state.q).max()) > 0
     for a, b in zip(jax.tree.leaves(chunked), jax.tree.leaves(state), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_finished_reader_stops_taking_the_max():
+    """An agent's tables freeze after its ``n_episodes`` (module docstring), a reader's too
+    while the collaborator it reads still learns."""
+    learner, state = setup("cq_lambda", num_agents=2, map="S...\n.#..\n...T", epsilon=0.3,
+                           collaborators=[[1], [0]], n_episodes=2)
+    one_step = jax.jit(lambda st: step(learner, st))
+    for _ in range(3000):
+        state, _ = one_step(state)
+        finished = np.asarray(state.episode) >= 2
+        if finished.any():
+            break
+    assert finished.sum() == 1
+    done, other = int(np.argmax(finished)), int(np.argmin(finished))
+    frozen, changed = np.asarray(state.q[done]), 0
+    while int(state.episode[other]) < 2:
+        before = np.asarray(state.q[other])
+        state, _ = one_step(state)
+        np.testing.assert_array_equal(state.q[done], frozen)
+        changed += not np.array_equal(state.q[other], before)
+    assert changed > 0
 
 
 def test_inactive_collaborator_is_not_read():

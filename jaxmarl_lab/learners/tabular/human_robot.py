@@ -230,9 +230,10 @@ class HumanRobotCQLambda:
         # eq. (4): the robot's values are the max of its own and the advisor's, every step.
         # The advisor's table is written first and read back: where the robot acts it is
         # the one it was, so each table is written in place. As `.at[0].max` the robot's
-        # new table is a buffer that choose's row reads read; as `jnp.maximum` XLA fused the
-        # max into those reads, which then read the old tables after their in-place writes,
-        # and it copied the robot's table and the trace at every step (docs/benchmarks.md).
+        # new table is a buffer that choose's row reads read. As `jnp.maximum`, XLA fused the
+        # max into those reads, which then needed the tables from before their in-place
+        # writes, so it kept copies of the robot's table and the trace at every step (seen in
+        # the optimized HLO, docs/benchmarks.md).
         advisor = jnp.where(robot_acts, state.advisor_table, own)
         robot = jnp.where(robot_acts, inner.q, state.inner.q).at[0].max(advisor)
         count, advisor_count = inner.count, state.advisor_count

@@ -152,8 +152,9 @@ class QLambdaState:
     obs: jax.Array  # [N] current state index
     action: jax.Array  # [N] the action chosen for obs (a of the next update)
     # The tables are [N, *TableLayout.shape]: [N, S, A], or [N, P + 1] for an env with an
-    # action mask (QLambda.q_table gives [N, S, A]).
-    q: jax.Array
+    # action mask (QLambda.q_table gives [N, S, A]). Inside train_chunk's scan only, the
+    # 2-tuple of CarriedTables (learn and choose take both forms).
+    q: jax.Array | tuple[jax.Array, jax.Array]
     trace: jax.Array  # rate-weighted eligibility alpha(s, a) e(s, a)
     count: jax.Array  # c(s, a) of the adaptive learning rate
     last_episode: jax.Array  # 1 + last episode that visited (s, a) (0: never)
@@ -237,9 +238,10 @@ class CarriedTables:
     table and copied all N back into the carry at every step (grid-world CQ(lambda) is
     1.33-1.58x faster without, docs/benchmarks.md). Split, a reader reads the other buffer
     and both are written in place. A reader that reads another reader still reads its own
-    buffer, which XLA may then copy (the readers' tables only). :meth:`QLambda.train_chunk`
-    splits before its scan and joins after it; :meth:`QLambda.learn` and
-    :meth:`QLambda.choose` take either form and return the one they were given."""
+    buffer, which XLA then copies (the readers' tables only, seen in the optimized HLO).
+    :meth:`QLambda.train_chunk` splits before its scan and joins after it;
+    :meth:`QLambda.learn` and :meth:`QLambda.choose` take either form and return the one
+    they were given."""
 
     groups: tuple[tuple[int, ...], tuple[int, ...]]  # (readers, rest), agents ascending
 
@@ -460,7 +462,8 @@ class QLambda:
         """The env step and the update of the tables and records, all but the next action
         and the trace's decay (:meth:`choose`, which needs the returned ``Pending``). Apart
         so a wrapper can change the tables an episode's first action is chosen from (the
-        human-robot learner selects the table of the process that runs the next trial)."""
+        human-robot learner selects the table of the process that runs the next trial).
+        ``state.q`` may be split (:class:`CarriedTables`); the new state's is split alike."""
         env, st, hp = state.env, state.static, state.hyper
         agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
         carried = CarriedTables.of(st)
@@ -511,11 +514,12 @@ class QLambda:
         # eq. (4): agent i takes, entry by entry, the max over itself and its collaborators
         # (inactive agents, off the team mask, have no table worth reading), all from the
         # tables after their own updates. As `.at[k].max`, XLA writes the readers' buffer in
-        # place and the greedy check below reads it; as a new array of maxima it fused the max
-        # into the check's row reads, which then read the old tables after their in-place
-        # writes, and XLA copied Q and the trace at every step (docs/benchmarks.md).
+        # place and the greedy check below reads it. As a new array of maxima, XLA fused the
+        # max into the check's row reads, which then needed the tables from before their
+        # in-place writes, so it kept copies of Q and the trace at every step (seen in the
+        # optimized HLO, docs/benchmarks.md).
         share = hp.share & state.env_state.active[None, :]
-        new_read = own[0]
+        new_read = jnp.where(layout.per_entry(carried.take(learning, readers)), own[0], parts[0])
         for k, i in enumerate(readers):
             new_read = new_read.at[k].max(functools.reduce(jnp.maximum, [
                 jnp.where(learning[i] & share[i, j], updated(j), -jnp.inf)
@@ -620,7 +624,7 @@ class QLambda:
         stands still, stands still."""
         steps = state.static.steps_per_chunk if steps is None else steps
         k_env, k_act = jax.random.split(state.key)
-        shape = (state.q.shape[0], draws_per_action(state.static.exploration))
+        shape = (state.env.num_agents, draws_per_action(state.static.exploration))
         t = state.step.astype(jnp.uint32) + jnp.arange(steps, dtype=jnp.uint32)
         env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k_env, t)
         return env_keys, step_uniforms(k_act, state.step, steps, shape)
