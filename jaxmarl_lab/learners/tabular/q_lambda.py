@@ -261,6 +261,10 @@ class CarriedTables:
     def split(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         return tuple(self.take(x, g) for g in self.groups)
 
+    def parts(self, q) -> tuple[jax.Array, jax.Array]:
+        """``QLambdaState.q`` in either form, split."""
+        return q if isinstance(q, tuple) else self.split(q)
+
     def join(self, parts) -> jax.Array:
         """``[N, ...]`` in agent order."""
         order = np.argsort(np.concatenate([np.asarray(g, int) for g in self.groups]))
@@ -467,7 +471,7 @@ class QLambda:
         env, st, hp = state.env, state.static, state.hyper
         agents, layout = jnp.arange(env.num_agents), TableLayout.of(env)
         carried = CarriedTables.of(st)
-        parts = state.q if isinstance(state.q, tuple) else carried.split(state.q)
+        parts = carried.parts(state.q)
         learning = self.learning(state)
         s, a = state.obs, state.action
         obs, env_state, reward, done, info = env.step(env_key, state.env_state, a,
@@ -585,7 +589,9 @@ class QLambda:
         p = pending
         # a' for the next state: pre-update Q at s' (Fig. 1); at an episode end, the start
         # (state.obs is s' if not done), from the tables as they are now.
-        rows = jnp.where(p.done[:, None], self._rows(state, state.obs), p.next_rows)
+        carried = CarriedTables.of(st)
+        rows = jnp.where(p.done[:, None], carried.rows(layout, carried.parts(state.q), state.obs),
+                         p.next_rows)
         action = self._select(st, u, rows, hp, state.episode, self.valid_actions(env, state.obs))
         greedy_next = p.next_rows[agents, action] >= p.best_next
         keep = p.learning & ~p.done & greedy_next
@@ -595,14 +601,6 @@ class QLambda:
             w = layout.at(w, p.s, p.a).multiply(jnp.where(p.learning, ratio, 1.0))
         finished = ~p.learning.any()  # a finished run stands still (see learn)
         return state.replace(action=jnp.where(finished, state.action, action), trace=w)
-
-    @staticmethod
-    def _rows(state: QLambdaState, s) -> jax.Array:
-        """``[N, A]``: each agent's Q row at ``s[N]``, the tables split or not."""
-        layout = TableLayout.of(state.env)
-        if isinstance(state.q, tuple):
-            return CarriedTables.of(state.static).rows(layout, state.q, s)
-        return layout.rows(state.q, s)
 
     @staticmethod
     def _greedy_optimal(env, q):
