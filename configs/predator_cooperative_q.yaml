@@ -19,7 +19,7 @@ learner:
   w: 0.5
   aggregate: mean          # the printed eq. 7 sums; see the learner's docstring
   share: rows              # own_pair: the printed eq. 7 (see the docstring)
-  epsilon: 0.0             # greedy (eq. 9), random ties
+  epsilon: 0.0             # greedy (eq. 9); ties keep the held action (ties: keep)
 run:
   seed: 0
   num_runs: 256

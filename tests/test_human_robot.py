@@ -68,6 +68,19 @@ def test_no_call_outside_the_collaboration_stage():
         assert int(new.process) == H.ROBOT and not bool(new.intervened[done])
 
 
+@pytest.mark.parametrize("threshold, called", [(0.9, True), (0.0, False)])
+def test_with_no_training_trial_the_first_trial_is_decided_by_eq6(threshold, called):
+    learner, state, _ = setup(training_trials=0, collaboration_trials=3, testing_trials=1,
+                              threshold=threshold, skill=1.0)
+    assert bool(state.intervened[0]) == called  # L_ave = 0 before any trial
+    assert int(state.process) == (H.ADVISOR if called else H.ROBOT)
+    expert = H.suggest(TRIAL_U, state.advisor)  # skill 1: the expert whatever the draw
+    assert np.allclose(H._settings(state.inner.env_params),
+                       expert if called else [30.0, 1000.0, 1500.0])
+    state, _ = jax.jit(learner.train_chunk)(state)  # and the run goes on from there
+    assert int(state.inner.episode[0]) > 0 and bool(state.intervened[0]) == called
+
+
 def test_the_advisor_suggests_the_expert_setting_when_skilled_and_stays_in_range():
     _, state, _ = setup(skill=1.0)
     keys = jax.random.uniform(jax.random.PRNGKey(3), (4000, 2))

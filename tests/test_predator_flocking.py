@@ -134,6 +134,8 @@ def test_bad_team_sizes_are_config_errors():
         make("predator_flocking", max_agents=5, n_active=6)
     with pytest.raises(ConfigError, match="attack_step"):
         make("predator_flocking", max_steps=100, attack_step=100)
+    with pytest.raises(ConfigError, match="obstacle_radius"):  # it would switch eq. 4 off
+        make("predator_flocking", obstacle_radius=[-10.0, -5.0])
 
 
 def test_inactive_robots_do_not_move_observe_or_earn():

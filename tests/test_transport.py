@@ -274,11 +274,16 @@ def test_a_robot_detaches_at_its_failure_step():
     state = aligned(env, params, 4, cx=jnp.float32(3.0), cy=jnp.float32(3.0),
                     fail_time=jnp.full(10, np.iinfo(np.int32).max, jnp.int32).at[1].set(3))
     for t in range(1, 5):
+        before = state
         obs, state, r, done, info = step(env, state, jnp.full(10, 4), params)
         assert bool(state.active[1]) == (t < 3)
         assert int(info["num_active"]) == (4 if t < 3 else 3)
-        if t == 3:  # it acted in its failure step: that move's eq. 2 reward (<= -1), not 0
+        if t == 3:  # it acted in its failure step: that move's eq. 2 reward (<= -1), not 0,
+            # without a proximity term: failed at the step's end, it senses nothing
             assert float(r[1]) <= -1.0 and float(r[0]) <= -1.0
+            cos = T.eq2_reward(before.goal_x - before.cx, before.goal_y - before.cy,
+                             state.cx - before.cx, state.cy - before.cy, jnp.zeros(1))
+            assert float(r[1]) == pytest.approx(float(cos))
     assert not obs[1].any() and float(r[1]) == 0.0 and float(state.wl[1]) == 0.0
     assert not done.any()
 

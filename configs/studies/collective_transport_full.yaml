@@ -5,7 +5,9 @@
 # 4500-step limit, models with 4 and 8 robots, 0% and 50% failures, 0 and 2 cylinders, the
 # gate with its curriculum (0.5 m every 50 episodes). Kept from the shipped training configs
 # (configs/transport_*.yaml, measured in docs/deep_learners.md): 8 episodes side by side per
-# model, Adam at 3e-4, greedy model selection, soft targets for DDPG and TD3.
+# model, Adam at 3e-4, DQN's and DDQN's epsilon falling 4e-6 per step (thesis: 1e-6), greedy
+# model selection, soft targets for DDPG and TD3. For the thesis's exploration schedule, add
+#   learner_overrides: {DQN: [learner.epsilon_decay=1.0e-6], DDQN: [learner.epsilon_decay=1.0e-6]}
 # Cost: the actor-critics' 400x300 updates make this days of CPU time; it is meant for a GPU
 # (docs/devices.md). The quick preset is the laptop version.
 experiment: collective-transport-full

@@ -444,6 +444,9 @@ class PredatorFlockingOptions(Options):
             low, high = getattr(self, name)
             if low > high:
                 raise ValueError(f"{name} = {[low, high]} must be [low, high] with low <= high")
+        if self.obstacle_radius[0] < 0:  # a negative radius turns the repulsion off (eq. 4)
+            raise ValueError(f"obstacle_radius = {self.obstacle_radius} must not go below 0 "
+                             "(0 is a point obstacle)")
         return self
 
 

@@ -323,13 +323,15 @@ class Transport(Env):
         new = state.replace(cx=cx, cy=cy, theta=theta, gamma=gamma, wl=jnp.where(active, wl, 0.0),
                             wr=jnp.where(active, wr, 0.0), active=active, time=time)
         obs = self.observe(new, params, (ex, ey))
-        # the readings as the observation holds them (equal where the reward counts): with
-        # the sensing as a second consumer XLA duplicates that whole fusion, 3x the step
+        # the readings as the observation holds them (a failed robot's are 0): with the
+        # sensing as a second consumer XLA duplicates that whole fusion, 3x the step
         p = obs[:, len(OBS_FIELDS):len(OBS_FIELDS) + self.num_rays]
         reward = eq2_reward(state.goal_x - state.cx, state.goal_y - state.cy,
                             cx - state.cx, cy - state.cy, p)
         # every robot that acted in this step, one that fails at its end included: its last
-        # transition (terminal for it) carries the eq. 2 value of the move it made
+        # transition (terminal for it) carries eq. 2 for the move it made, with p = 0, since
+        # a failed robot senses nothing (its readings after the move are the zeros it
+        # observes; with readings of its own XLA would sense the whole ring twice)
         reward = jnp.where(on, reward, 0.0)
         dist = jnp.sqrt((new.goal_x - cx) ** 2 + (new.goal_y - cy) ** 2)
         success = dist <= params.goal_radius

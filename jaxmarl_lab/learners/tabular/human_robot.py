@@ -199,7 +199,7 @@ class HumanRobotCQLambda:
         inner = self.q.init(k_inner, env, params, config)
         trials = config.n_episodes
         zeros = jnp.zeros_like(inner.q[0])
-        return HumanRobotState(
+        state = HumanRobotState(
             key=key,
             inner=inner,
             advisor_table=zeros,
@@ -212,6 +212,14 @@ class HumanRobotCQLambda:
             stages=(config.training_trials, config.collaboration_trials, config.testing_trials),
             window=config.window,
         )
+        if config.training_trials == 0 and config.collaboration_trials > 0:
+            # Trial 0 opens the collaboration stage: eq. (6) decides who runs it, as it does
+            # at every later trial's start (no trial before it: L_ave = 0). Both tables are
+            # still 0, so the first action, drawn from the robot's, is the advisor's too.
+            k_first, key = jax.random.split(key)
+            state = self._next_trial(state.replace(key=key), jnp.bool_(True),
+                                     jax.random.uniform(k_first, (2,)))
+        return state
 
     def update(self, state: HumanRobotState, env_key, u, u_trial):
         """One step of the acting process (``env_key`` and ``u`` as in
