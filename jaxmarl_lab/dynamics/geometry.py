@@ -113,7 +113,8 @@ def atan2(y, x):
 
 def cos_sin(x):
     """``(cos x, sin x)`` for ``x`` in ``[-pi, pi]`` (wrap first): Taylor series of degree
-    10 and 11 at ``x / 2`` and the double-angle formulas; absolute error below 1e-6."""
+    10 and 11 at ``x / 2`` and the double-angle formulas; absolute error below 2e-6 in float32
+    (1.1e-6 measured)."""
     h = 0.5 * x
     h2 = h * h
     c = 1.0 + h2 * (-1 / 2 + h2 * (1 / 24 + h2 * (-1 / 720 + h2 * (1 / 40320 + h2 * (
