@@ -39,8 +39,11 @@ def test_run_inside_the_batch_equals_the_run_alone(tiny_cfg):
 @pytest.mark.slow
 def test_groups_repacked_as_runs_finish_equal_one_call_and_compile_once():
     """Runs in groups of 2, repacked as they finish (7 runs: 4 groups down to 1), equal the
-    same runs in one call; moving rows between groups compiles once, not per repack (eager
-    indexing with a new length every repack cost seconds each in a 1000-run reproduction)."""
+    same runs in one call; moving rows between groups compiles once per layout of the full
+    state, not per repack (eager indexing with a new length every repack cost seconds each
+    in a 1000-run reproduction). With several devices (the CLI's default on a CPU, which a
+    test of the CLI run first in this process sets) there are two layouts: the state as
+    init made it, and as the scatter of the placed groups leaves it."""
     from jaxmarl_lab.core import runner
 
     def cfg(group):
@@ -54,8 +57,12 @@ def test_groups_repacked_as_runs_finish_equal_one_call_and_compile_once():
     leaves_equal(one_call, grouped)
     episodes = np.asarray(grouped.episode)
     assert (episodes == 8).all()
-    assert runner._put_rows._cache_size() - compiled[0] <= 1
-    assert runner._take_rows._cache_size() - compiled[1] <= 1
+    layouts = 1 if len(jax.local_devices()) == 1 else 2
+    assert runner._put_rows._cache_size() - compiled[0] <= layouts
+    assert runner._take_rows._cache_size() - compiled[1] <= layouts
+    compiled = runner._put_rows._cache_size(), runner._take_rows._cache_size()
+    train(cfg(2), quiet=True)  # the same repacks again: nothing new
+    assert (runner._put_rows._cache_size(), runner._take_rows._cache_size()) == compiled
 
 
 def test_resume_equals_uninterrupted(tiny_cfg, tmp_path):

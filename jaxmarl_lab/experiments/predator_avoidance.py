@@ -212,8 +212,8 @@ def _markdown(summary: dict, results: dict) -> str:
                      f"{_fmt(c['success_last'])} | {_fmt(c['consensus_last'])} | "
                      f"{c['paper']} |")
     lines += ["", "## Episode 3, one predator (Fig. 16-20)", "",
-              "| learner | max mean R | mean R, predator phase | mean abs dQ, first 100 "
-              "predator iterations | last 100 |", "|---|---|---|---|---|"]
+              "| learner | max mean R | mean R, predator phase | abs(mean dQ) (the robots' "
+              "mean, eq. 14), first 100 predator iterations | last 100 |", "|---|---|---|---|---|"]
     for learner, t in summary["episode3"].items():
         lines.append(f"| {learner} | {t['global_reward_max']:.1f} | "
                      f"{t['global_reward_predator_phase']:.1f} | "
