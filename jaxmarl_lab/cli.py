@@ -25,7 +25,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from jaxmarl_lab.core.errors import CheckpointError, ConfigError, NonFiniteError
+from jaxmarl_lab.core.errors import CheckpointError, ConfigError, Interrupted, NonFiniteError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -158,6 +158,7 @@ def _cmd_list(args) -> int:
 def _cmd_train(args) -> int:
     from jaxmarl_lab.core.config import load_config
     from jaxmarl_lab.core.devices import initialize_distributed
+    from jaxmarl_lab.core.checkpoint import has_finished
     from jaxmarl_lab.core.runner import load_run_config, new_run_dir, remove_partial, train
 
     if args.resume:
@@ -182,7 +183,7 @@ def _cmd_train(args) -> int:
             result = train(cfg, run_dir, quiet=args.quiet)
         except BaseException as exc:
             # a directory without a checkpoint can be neither resumed nor reused: remove it
-            if not any((run_dir / "checkpoints").glob("[0-9]*")):
+            if not has_finished(run_dir / "checkpoints"):
                 remove_partial(run_dir)
                 if isinstance(exc, KeyboardInterrupt):
                     print("interrupted before the first checkpoint: there is nothing to "
@@ -345,8 +346,9 @@ def _one_process_only(command: str) -> ConfigError:
 
 _GOES_ON = (": the same command goes on from the models trained so far (their checkpoints "
             "are kept)")
-#: what an interrupt says, by command (train says where to resume itself once its run exists)
-INTERRUPTED = {"sweep": ": resume with jaxmarl-lab sweep --resume SWEEP_DIR",
+#: what an interrupt says, by command, where it does not say itself (errors.Interrupted, as a
+#: sweep does once its directory exists; train says where to resume once its run exists)
+INTERRUPTED = {"sweep": " before the sweep started training",
                "train": " before the run started: nothing was written",
                "heatmap": _GOES_ON, "reproduce collective-transport": _GOES_ON}
 
@@ -385,8 +387,9 @@ def main(argv: list[str] | None = None) -> int:
                   "train --resume RUN_DIR" if command == "train" else "")
         print(f"error: {_os_error(exc)}{resume}", file=sys.stderr)
         return 4
-    except KeyboardInterrupt:
-        said = INTERRUPTED.get(command, INTERRUPTED.get(command.split(" ")[0], ""))
+    except KeyboardInterrupt as exc:
+        said = exc.hint if isinstance(exc, Interrupted) else \
+            INTERRUPTED.get(command, INTERRUPTED.get(command.split(" ")[0], ""))
         print(f"interrupted{said}", file=sys.stderr)
         return 130
 

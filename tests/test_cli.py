@@ -26,6 +26,9 @@ def test_train_resume_evaluate_smoke(tmp_path, capsys):
     assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0  # the cap is kept
     assert "run.max_chunks = 2 (kept in the run's config) is reached at chunk 2" in \
         capsys.readouterr().err
+    assert main(["train", "--resume", str(run_dir), "run.max_chunks=1", "--quiet"]) == 0
+    assert "run.max_chunks = 1 (given for this resume) is reached at chunk 2" in \
+        capsys.readouterr().err
     assert main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"]) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["finished"] is True
@@ -216,7 +219,7 @@ def test_usage_errors_do_not_call_the_overrides_required(line, required, capsys)
 
 
 @pytest.mark.parametrize("line, said", [
-    ("sweep s.yaml", "interrupted: resume with jaxmarl-lab sweep --resume SWEEP_DIR"),
+    ("sweep s.yaml", "interrupted before the sweep started training"),  # else it says
     ("heatmap scalability s.yaml", "interrupted: the same command goes on from the models"),
     ("reproduce collective-transport", "interrupted: the same command goes on from the models"),
     ("reproduce --runs 3 collective-transport", "interrupted: the same command goes on"),

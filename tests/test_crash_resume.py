@@ -149,6 +149,30 @@ def test_a_full_disk_is_a_clear_error_and_the_last_checkpoint_stays(tmp_path, mo
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+def test_a_ctrl_c_during_a_save_stops_once_the_checkpoint_is_written(tmp_path, monkeypatch,
+                                                                     capsys):
+    """Cut short, orbax's save left a temporary directory its writer threads went on
+    filling: a run interrupted in its first save could be neither resumed nor removed."""
+    cfg = load_config(os.path.join(ROOT, "configs", "gridworld_cq_lambda.yaml"), OVERRIDES)
+    state = init_states(cfg)
+    mgr = checkpoint.manager(tmp_path / "checkpoints", 2)
+    real = checkpoint._save
+
+    def interrupted(*args):
+        os.kill(os.getpid(), signal.SIGINT)  # handled in this thread before the save starts
+        real(*args)
+
+    monkeypatch.setattr(checkpoint, "_save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        checkpoint.save(mgr, 1, state, {"chunk": 1})
+    assert checkpoint.has_finished(tmp_path / "checkpoints") and mgr.latest_step() == 1
+    assert "stopping once this checkpoint is written" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # as it was
+    monkeypatch.setattr(checkpoint, "_save", real)
+    checkpoint.save(mgr, 2, state, {"chunk": 2})  # no interrupt left pending
+    assert mgr.latest_step() == 2
+
+
 def test_after_a_failed_save_only_orbax_write_coroutines_left_unawaited_are_quiet():
     # a save that fails early leaves orbax's write coroutines unstarted; Python warns when
     # they are collected (at exit: "sys:1: RuntimeWarning: coroutine ... never awaited")

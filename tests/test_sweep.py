@@ -266,6 +266,35 @@ def test_outputs_and_resume_skips_finished_groups(tmp_path):
     assert again["wall_time_s"] >= trained_s
 
 
+def test_an_interrupt_says_whether_the_sweep_can_be_resumed(tmp_path, monkeypatch):
+    from jaxmarl_lab.core.errors import Interrupted
+    from jaxmarl_lab.experiments import sweep as sweep_module
+
+    real, calls = sweep_module._train_group, []
+
+    def train_then_interrupt(after):
+        def fake(*args, **kwargs):
+            calls.append(1)
+            if len(calls) > after:
+                raise KeyboardInterrupt
+            return real(*args, **kwargs)
+        return fake
+
+    path = sweep_file(tmp_path, overrides=TINY_GRID, seeds=1,
+                      axes={"learner.n_episodes": [3, 4]})  # two groups
+    monkeypatch.setattr(sweep_module, "_train_group", train_then_interrupt(0))
+    with pytest.raises(Interrupted, match="nothing to resume.*was removed") as caught:
+        run_sweep(path, out=str(tmp_path / "a"), quiet=True, log=lambda *_: None)
+    assert not (tmp_path / "a").exists() and str(tmp_path / "a") in caught.value.hint
+    calls.clear()
+    monkeypatch.setattr(sweep_module, "_train_group", train_then_interrupt(1))
+    with pytest.raises(Interrupted, match="resume with jaxmarl-lab sweep --resume") as caught:
+        run_sweep(path, out=str(tmp_path / "b"), quiet=True, log=lambda *_: None)
+    assert caught.value.hint.endswith(str(tmp_path / "b"))
+    monkeypatch.setattr(sweep_module, "_train_group", real)
+    assert run_sweep(resume=tmp_path / "b", quiet=True, log=lambda *_: None)["groups_skipped"] == 1
+
+
 def test_several_processes_need_one_directory_and_a_run_each(tmp_path, monkeypatch):
     from jaxmarl_lab.experiments import sweep as module
 

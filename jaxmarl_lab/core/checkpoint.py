@@ -26,7 +26,9 @@ import logging
 import os
 import re
 import shutil
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -42,6 +44,50 @@ from jaxmarl_lab.core.errors import CheckpointError, ConfigError
 
 #: subdirectory of a checkpoint directory that retired checkpoints are renamed into
 TRASH = "retired"
+
+
+def has_finished(directory: Path) -> bool:
+    """Whether checkpoint ``directory`` holds a finished checkpoint: orbax names one by its
+    step (a process of several: ``STEP.npz``); a save cut short is a ``*-tmp-*`` directory
+    (a ``.STEP.npz.tmp`` file)."""
+    directory = Path(directory)
+    return directory.is_dir() and any(p.name.removesuffix(".npz").isdigit()
+                                      for p in directory.iterdir())
+
+
+@contextlib.contextmanager
+def _interrupts_after_the_save():
+    """A Ctrl-C during a save takes effect once the save is done (a second one at once).
+
+    Why: cut short, orbax leaves a temporary directory that its writer threads go on
+    filling, so a run interrupted in its first save could be neither resumed nor removed
+    (the threads wrote into it again after it was removed)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught, err = [], sys.stderr  # the terminal's, not the save's held-back stderr
+
+    def hold(signum, frame):
+        if caught:  # asked twice: stop now
+            raise KeyboardInterrupt
+        caught.append(signum)
+        print("interrupt: stopping once this checkpoint is written (Ctrl-C again to stop "
+              "at once)", file=err, flush=True)
+
+    try:
+        before = signal.signal(signal.SIGINT, hold)
+    except ValueError:  # no signals here (an embedding interpreter)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, before)
+    if caught:
+        if callable(before):
+            before(signal.SIGINT, None)
+        elif before == signal.SIG_DFL:
+            raise KeyboardInterrupt
 
 
 def manager(directory: Path, max_to_keep: int):
@@ -130,12 +176,8 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
     cause = None
     absl_log.addFilter(held_log)
     try:
-        if isinstance(mgr, ProcessLocalManager):
-            mgr.save(step, state, meta)
-        else:
-            with contextlib.redirect_stderr(held_err):
-                mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                                       meta=ocp.args.JsonSave(meta)))
+        with _interrupts_after_the_save():
+            _save(mgr, step, state, meta, held_err)
     except (OSError, ValueError) as exc:
         cause = _io_failure(exc)
         if cause is None:
@@ -157,6 +199,15 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, meta: dict) -> None:
                 absl_log.handle(record)
     if not isinstance(mgr, ProcessLocalManager):
         _empty_trash(Path(mgr.directory))
+
+
+def _save(mgr, step: int, state: Any, meta: dict, held_err: io.StringIO) -> None:
+    if isinstance(mgr, ProcessLocalManager):
+        mgr.save(step, state, meta)
+    else:
+        with contextlib.redirect_stderr(held_err):
+            mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                   meta=ocp.args.JsonSave(meta)))
 
 
 def _drain(buffer: io.StringIO, quiet_s: float = 0.3, most_s: float = 5.0) -> None:

@@ -29,6 +29,15 @@ class NonFiniteError(RuntimeError):
                 f"nothing to resume and {run_dir} was removed")
 
 
+class Interrupted(KeyboardInterrupt):
+    """A Ctrl-C that knows what it left: ``hint`` (": resume with ...") ends the CLI's
+    "interrupted" line."""
+
+    def __init__(self, hint: str):
+        super().__init__(hint)
+        self.hint = hint
+
+
 class CheckpointError(RuntimeError):
     """A checkpoint could not be written (a full disk, a lost mount). The CLI exits 4."""
 

@@ -393,10 +393,7 @@ def load_run_config(run_dir: str | Path, overrides=()) -> Resolved:
         raise ConfigError(
             f"run directory {str(run_dir)!r} is not a run: it needs config.yaml and checkpoints/"
         )
-    # orbax names a finished checkpoint by its step (a process of several: STEP.npz); a save
-    # cut short is a *-tmp-* directory (a .STEP.npz.tmp file)
-    if not any(p.name.removesuffix(".npz").isdigit()
-               for p in (run_dir / "checkpoints").iterdir()):
+    if not checkpoint.has_finished(run_dir / "checkpoints"):
         raise ConfigError(
             f"run directory {str(run_dir)!r} has no finished checkpoint in checkpoints/ (it "
             "stopped before its first save), so there is nothing to resume or evaluate; train "
@@ -551,7 +548,9 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                             "row": r} for r, name in sorted(_nonfinite(checked(state)).items())]
             cap = cfg.run.max_chunks
             if cap is not None and chunks_done >= cap:
-                print(f"warning: run.max_chunks = {cap} (kept in the run's config) is reached "
+                kept = meta["config"].get("run", {}).get("max_chunks") == cap
+                where = "kept in the run's config" if kept else "given for this resume"
+                print(f"warning: run.max_chunks = {cap} ({where}) is reached "
                       f"at chunk {chunks_done}, so this resume trains nothing; resume with "
                       "run.max_chunks=null, or a larger count, to go on", file=sys.stderr,
                       flush=True)

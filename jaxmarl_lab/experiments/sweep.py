@@ -47,11 +47,12 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import ConfigDict, Field, field_validator
 
+from jaxmarl_lab.core import checkpoint
 from jaxmarl_lab.core.config import (Options, Resolved, apply_overrides, check_out_dir,
                                      dump_yaml, read_yaml, validate_model)
 from jaxmarl_lab.core.devices import (initialize_distributed, process_allgather_json,
                                      process_share, sync_processes)
-from jaxmarl_lab.core.errors import ConfigError, did_you_mean
+from jaxmarl_lab.core.errors import ConfigError, Interrupted, did_you_mean
 from jaxmarl_lab.core.runner import (init_states, remove_partial, run_keys, train,
                                      write_summary)
 
@@ -522,8 +523,7 @@ def _plan(sweep: Sweep) -> list[dict]:
 
 
 def _has_checkpoint(run_dir: Path) -> bool:
-    ckpt = run_dir / "checkpoints"
-    return ckpt.is_dir() and any(p.name.removesuffix(".npz").isdigit() for p in ckpt.iterdir())
+    return checkpoint.has_finished(run_dir / "checkpoints")
 
 
 def _check_measured(sweep: Sweep, sweep_dir: Path, group: str, done: dict) -> None:
@@ -670,9 +670,15 @@ def run_sweep(path: str | Path | None = None, out: str | None = None,
         # nothing to resume, or a metric the learner turned out not to report: bad input
         # found late leaves nothing behind. Not with several processes: one cannot tell
         # whether the others still train into the directory, so it is left to be resumed.
-        if fresh and jax.process_count() == 1 and (isinstance(exc, ConfigError) or not any(
-                _has_checkpoint(_own_dir(g)) for g in (sweep_dir / "groups").iterdir())):
+        removed = fresh and jax.process_count() == 1 and (isinstance(exc, ConfigError) or not any(
+            _has_checkpoint(_own_dir(g)) for g in (sweep_dir / "groups").iterdir()))
+        if removed:
             remove_partial(sweep_dir)
+        if isinstance(exc, KeyboardInterrupt) and not isinstance(exc, Interrupted):
+            raise Interrupted(
+                f" before any group's first checkpoint: there is nothing to resume, and "
+                f"{sweep_dir} was removed" if removed else
+                f": resume with jaxmarl-lab sweep --resume {sweep_dir}") from exc
         raise
     session_s = time.perf_counter() - start
     return _write_outputs(sweep, sweep_dir, plan, results, {
