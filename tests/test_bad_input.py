@@ -323,3 +323,24 @@ def test_what_the_devices_do_not_divide_is_refused(config, overrides, said, tmp_
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert said in err and "multiple of 2" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_distributed_without_a_coordinator_is_one_sentence(monkeypatch):
+    import jax
+
+    from jaxmarl_lab.core.config import RunConfig
+    from jaxmarl_lab.core.devices import initialize_distributed
+    from jaxmarl_lab.core.errors import ConfigError
+
+    def initialize(**kwargs):  # what jax says on one machine with nothing given
+        raise ValueError("coordinator_address should be defined.")
+
+    monkeypatch.setattr(jax.distributed, "initialize", initialize)
+    with pytest.raises(ConfigError, match=r"run.distributed is true, but jax.distributed could "
+                                          r"not start \(coordinator_address should be defined"
+                                          r"\.\): give run.coordinator_address"):
+        initialize_distributed(RunConfig(distributed=True))
+    monkeypatch.setenv("JAX_NUM_PROCESSES", "two")
+    with pytest.raises(ConfigError, match=r"\$JAX_NUM_PROCESSES = 'two' is not allowed: it must "
+                                          r"be an integer"):
+        initialize_distributed(RunConfig(distributed=True))

@@ -145,7 +145,7 @@ def test_targets_decide_from_the_rows():
 
 
 def test_run_bench_prints_and_writes_json(tmp_path, capsys):
-    path = tmp_path / "bench.json"
+    path = tmp_path / "new" / "bench.json"  # its directory is made
     B.run_bench(quick=True, json_path=str(path), only="matrix_game (climbing) iq")
     out = capsys.readouterr().out
     assert "matrix_game (climbing) iq train" in out and "target:" in out
@@ -181,6 +181,18 @@ def test_the_bench_turns_off_the_persistent_compilation_cache(tmp_path):
     assert not any(tmp_path.iterdir())
     run("import jax\njax.jit(lambda x: x + 1)(1.0).block_until_ready()")
     assert any(tmp_path.iterdir())
+
+
+def test_an_output_file_that_cannot_be_written_is_refused_before_the_bench(tmp_path,
+                                                                          monkeypatch):
+    from jaxmarl_lab.core.errors import ConfigError
+
+    monkeypatch.setattr(B, "entries", lambda quick: pytest.fail("the bench ran"))
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ConfigError, match=r"--json .* is a file, and the outputs need a dir"):
+        B.run_bench(quick=True, json_path=str(tmp_path / "file" / "b.json"))
+    with pytest.raises(ConfigError, match=r"--scaling .* is a directory; give a file name"):
+        B.run_bench(quick=True, scaling=str(tmp_path))
 
 
 def test_only_that_matches_nothing_is_an_error_listing_the_entries():

@@ -227,7 +227,7 @@ def test_resume_of_a_deep_run_equals_the_uninterrupted_run(algo, tmp_path):
 
 
 @pytest.mark.slow
-def test_evaluate_a_deep_model_with_another_team_size(tmp_path):
+def test_evaluate_a_deep_model_with_another_team_size(tmp_path, capsys):
     from jaxmarl_lab.cli import main
 
     cfg = small_config("dqn", tmp_path, env={"max_steps": 30},
@@ -248,6 +248,10 @@ def test_evaluate_a_deep_model_with_another_team_size(tmp_path):
     assert len(team["per_run_success_rate"]) == 2
     assert main(["evaluate", str(tmp_path / "ev"), "id=gridworld"]) == 2
     assert main(["evaluate", str(tmp_path / "ev"), "num_agentz=3"]) == 2
+    capsys.readouterr()
+    for change in ("num_rays=12", "action_type=continuous"):  # not what the network takes
+        assert main(["evaluate", str(tmp_path / "ev"), change]) == 2
+        assert "they change what a robot observes or does" in capsys.readouterr().err
 
 
 def test_a_tabular_run_refuses_env_overrides_that_change_its_team(tiny_cfg, tmp_path):

@@ -86,7 +86,14 @@ def place(tree, shard: str = "runs", num_envs: int | None = None):
 
 def _int_env(name: str) -> int | None:
     value = os.environ.get(name)
-    return int(value) if value not in (None, "") else None
+    if value in (None, ""):
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        from jaxmarl_lab.core.errors import ConfigError
+
+        raise ConfigError(f"${name} = {value!r} is not allowed: it must be an integer") from None
 
 
 def distributed_by_environment() -> bool:
@@ -103,11 +110,23 @@ def initialize_distributed(run) -> bool:
         return False
     import jax
 
+    from jaxmarl_lab.core.errors import ConfigError
+
     process_id = run.process_id if run.process_id is not None else _int_env("JAX_PROCESS_ID")
-    jax.distributed.initialize(
-        coordinator_address=run.coordinator_address or os.environ.get("JAX_COORDINATOR_ADDRESS"),
-        num_processes=run.num_processes or _int_env("JAX_NUM_PROCESSES"),
-        process_id=process_id)
+    num_processes = run.num_processes or _int_env("JAX_NUM_PROCESSES")
+    try:
+        jax.distributed.initialize(
+            coordinator_address=run.coordinator_address
+            or os.environ.get("JAX_COORDINATOR_ADDRESS"),
+            num_processes=num_processes, process_id=process_id)
+    except (ValueError, RuntimeError) as exc:  # no coordinator, no process id, or too late
+        asked = ("run.distributed is true" if run.distributed
+                 else f"$JAXMARL_DISTRIBUTED = {os.environ['JAXMARL_DISTRIBUTED']!r}")
+        raise ConfigError(
+            f"{asked}, but jax.distributed could not start ({exc}): give run."
+            "coordinator_address, run.num_processes and run.process_id (or "
+            "$JAX_COORDINATOR_ADDRESS, $JAX_NUM_PROCESSES and $JAX_PROCESS_ID), or run "
+            "under a cluster jax detects (Slurm, Open MPI); docs/devices.md") from None
     return True
 
 

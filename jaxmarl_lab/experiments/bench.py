@@ -51,7 +51,7 @@ from pathlib import Path
 
 import jax
 
-from jaxmarl_lab.core.config import Resolved, configs_root, load_config
+from jaxmarl_lab.core.config import Resolved, check_out_dir, configs_root, load_config
 from jaxmarl_lab.core.devices import place_runs, shard_along
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.learner import CHUNK_DONATE, chunk_over_runs
@@ -660,6 +660,7 @@ def plot_scaling(results: list[dict], path: Path) -> None:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -763,12 +764,26 @@ def targets(results: list[dict]) -> list[dict]:
     return out
 
 
+def _check_output_file(option: str, path: str | None) -> None:
+    """A ConfigError now for an output file that could not be written at the end: a
+    directory, or a path whose parent cannot be a directory (a missing one is made when the
+    file is written)."""
+    if path is None:
+        return
+    if Path(path).is_dir():
+        raise ConfigError(f"{option} {path!r} is not allowed: it is a directory; give a file "
+                          "name")
+    check_out_dir(option, Path(path).parent)
+
+
 def run_bench(quick: bool = False, json_path: str | None = None,
               only: str | None = None, scaling: str | None = None) -> list[dict]:
     """Every entry (or those whose name contains ``only``), printed as it finishes; with
     ``scaling`` (a PNG path) the scaling curves instead, plotted there. jax's persistent
     compilation cache is turned off for the bench, which times compiles."""
     start = time.perf_counter()
+    for option, path in (("--json", json_path), ("--scaling", scaling)):
+        _check_output_file(option, path)  # before a run of many minutes, not after
     if jax.config.jax_compilation_cache_dir and jax.config.jax_enable_compilation_cache:
         print("note: jax's persistent compilation cache (JAX_COMPILATION_CACHE_DIR) is off "
               "for the bench: it times compiles", file=sys.stderr, flush=True)
@@ -802,6 +817,7 @@ def run_bench(quick: bool = False, json_path: str | None = None,
     print(f"devices: {len(meta['devices'])} x {meta['platform']}; wall {meta['wall_s']} s; "
           f"process peak RSS {meta['peak_rss_mb']} MB")
     if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         with open(json_path, "w") as f:
             json.dump({"meta": meta, "results": results, "targets": checks}, f, indent=2)
     return results

@@ -53,9 +53,12 @@ def eval_config(cfg: Resolved, overrides) -> Resolved:
     return Resolved(apply_overrides(cfg.data, parse_overrides(items)))
 
 
+def _same_spaces(a, b) -> bool:
+    return a.observation_space == b.observation_space and a.action_space == b.action_space
+
+
 def _same_team(a, b) -> bool:
-    return (a.num_agents == b.num_agents and a.observation_space == b.observation_space
-            and a.action_space == b.action_space)
+    return a.num_agents == b.num_agents and _same_spaces(a, b)
 
 
 def team_summary(success, steps, ret, took_part) -> dict:
@@ -108,12 +111,20 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
                           "allowed together: both set the episodes' step limit; give one")
     test_cfg = eval_config(cfg, overrides) if overrides else cfg
     env, params = test_cfg.build_env()
-    if overrides and not getattr(learner, "shared_policy", False) and \
-            not _same_team(env, cfg.build_env()[0]):
+    trained_env = cfg.build_env()[0] if overrides else env
+    if not getattr(learner, "shared_policy", False) and not _same_team(env, trained_env):
         raise ConfigError(
             f"env overrides {list(overrides)} are not allowed for a {cfg.learner_spec.id!r} "
             "run: they change the team or its spaces, and this learner's policy belongs to "
             "its agents (the deep CTDE learners share one network and can be evaluated so)")
+    if not _same_spaces(env, trained_env):  # the shared network's inputs and outputs
+        raise ConfigError(
+            f"env overrides {list(overrides)} are not allowed: they change what a robot "
+            f"observes or does (observations {env.observation_space.describe()}, actions "
+            f"{env.action_space.describe()}; the policy was trained on "
+            f"{trained_env.observation_space.describe()} and "
+            f"{trained_env.action_space.describe()}); a team of another size can be tested, "
+            "not other sensing or actions")
     if not hasattr(params, "max_steps"):
         raise ConfigError(
             f"evaluate is not available for {cfg.data['env']['id']!r} runs: its episodes never "
