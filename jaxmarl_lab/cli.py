@@ -6,8 +6,10 @@
     jaxmarl-lab train-brax CONFIG [key=value ...]
     jaxmarl-lab sweep SWEEP.yaml [--out DIR] [--quiet]
     jaxmarl-lab sweep --resume SWEEP_DIR [--quiet]
-    jaxmarl-lab evaluate RUN_DIR [--episodes N] [env overrides, e.g. num_agents=8]
+    jaxmarl-lab evaluate RUN_DIR [--episodes N] [--max-steps T] [--seed S] [env overrides,
+        e.g. num_agents=8]
     jaxmarl-lab reproduce NAME [--runs N] [--out DIR]
+    jaxmarl-lab heatmap scalability|resilience STUDY.yaml [key=value ...] [--out DIR]
     jaxmarl-lab bench [--quick] [--json FILE] [--only TEXT] [--scaling PNG]
     jaxmarl-lab render ENV --out DIR [--seed S] [--steps N] [--episodes E] [key=value ...]
 
@@ -33,8 +35,9 @@ class _Parser(argparse.ArgumentParser):
         raise ConfigError(message)
 
 
-def int_at_least(low: int):
-    """An argparse type: an integer of at least ``low``."""
+def int_at_least(low: int, high: int = 2**31 - 1):
+    """An argparse type: an integer of at least ``low`` and at most ``high`` (by default the
+    int32 limit of the jitted counts it sets)."""
 
     def parse(text: str) -> int:
         try:
@@ -43,12 +46,16 @@ def int_at_least(low: int):
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at least {low}")
+        if value > high:
+            raise argparse.ArgumentTypeError(f"{value} is not allowed: it must be at most {high}")
         return value
 
     return parse
 
 
 _positive_int = int_at_least(1)
+#: a seed: jax.random.PRNGKey keeps 32 bits, so a larger seed would repeat a smaller one
+_seed = int_at_least(0, 2**32 - 1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,11 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="greedy evaluation of a run's latest checkpoint")
     ev.add_argument("run_dir")
-    ev.add_argument("--episodes", type=_positive_int, default=100)
-    ev.add_argument("--max-steps", type=_positive_int, default=None)
+    ev.add_argument("--episodes", type=_positive_int, default=100,
+                    help="greedy episodes per run (default 100)")
+    ev.add_argument("--max-steps", type=_positive_int, default=None,
+                    help="the episodes' step limit (default: the env's max_steps)")
     ev.add_argument("overrides", nargs="*", default=[],
                     help="env options to test under, e.g. num_agents=8 failure_fraction=0.5")
-    ev.add_argument("--seed", type=int, default=12345, help="seed of the test scenarios")
+    ev.add_argument("--seed", type=_seed, default=12345, help="seed of the test scenarios")
 
     rep = sub.add_parser("reproduce", help="reproduce a paper's tables and figures")
     rep.add_argument("name")
@@ -117,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("overrides", nargs="*", default=[],
                      help="env options, e.g. num_agents=8 gate=true")
     ren.add_argument("--out", required=True, help="directory for the figures")
-    ren.add_argument("--seed", type=int_at_least(0), default=0)
+    ren.add_argument("--seed", type=_seed, default=0)
     ren.add_argument("--steps", type=_positive_int, default=4500, help="at most this many")
     ren.add_argument("--episodes", type=_positive_int, default=1)
     return parser

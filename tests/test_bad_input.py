@@ -74,6 +74,8 @@ CASES = [
     ("evaluate RUN --episodes 0", ["--episodes", "0", "at least 1"]),
     ("evaluate RUN --max-steps=-3", ["--max-steps", "-3", "at least 1"]),
     ("evaluate RUN --episodes many", ["--episodes", "'many'", "integer"]),
+    ("evaluate RUN --seed 4294967296", ["--seed", "4294967296", "at most 4294967295"]),
+    ("evaluate RUN --max-steps 3000000000", ["--max-steps", "3000000000", "at most 2147483647"]),
     ("render transport --out OUT --steps 0", ["--steps", "0", "at least 1"]),
     ("render transport --out OUT --seed x", ["--seed", "'x'", "not an integer"]),
     ("render transport --out OUT --seed=-1", ["--seed", "-1", "at least 0"]),

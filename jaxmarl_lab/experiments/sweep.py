@@ -67,7 +67,7 @@ class Objective(Options):
 
 class EvaluateOptions(Options):
     episodes: int = Field(0, ge=0, description="greedy episodes per run after training")
-    seed: int = Field(12345, ge=0, description="seed of the evaluation scenarios")
+    seed: int = Field(12345, ge=0, le=2**32 - 1, description="seed of the evaluation scenarios")
 
 
 class HeatmapOptions(Options):
