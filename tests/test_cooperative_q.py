@@ -229,8 +229,11 @@ def test_cooperation_makes_the_prey_agree_where_independent_learners_do_not():
 
 
 def test_config_errors():
-    with pytest.raises(ConfigError, match="record_episode"):
+    with pytest.raises(ConfigError, match=r"record_episode = 2 is not allowed"):
         small_cfg({"id": "cooperative_q", "n_episodes": 2, "record_episode": 2})
+    with pytest.raises(ConfigError, match=r"record_episode = 2 \(its default.*0\.\.1"):
+        Resolved({"experiment": "t", "env": SMALL_ENV,  # a default the user never set
+                  "learner": {"id": "cooperative_q", "n_episodes": 2}})
     with pytest.raises(ConfigError, match="learner.w"):
         small_cfg({"id": "cooperative_q", "w": 1.5})
     env, params = make("gridworld")

@@ -61,6 +61,9 @@ def test_axis_values_lists_and_ranges():
     assert axis_values("a", {"start": 1e-4, "stop": 1e-2, "num": 3, "log": True}) == \
         [1e-4, 1e-3, 1e-2]
     assert axis_values("a", {"start": 5, "stop": 5, "num": 1}) == [5.0]
+    ints = axis_values("a", {"start": 100, "stop": 300, "num": 3})  # labels 100, not 100.0
+    assert ints == [100, 200, 300] and all(type(v) is int for v in ints)
+    assert axis_values("a", {"start": 0, "stop": 1, "num": 3}) == [0.0, 0.5, 1.0]
     for bad, said in (([], "non-empty list"), ({"start": 0, "stop": 1}, "exactly one"),
                       ({"start": 0, "stop": 1, "num": 2, "step": 1}, "exactly one"),
                       ({"start": 1, "stop": 0, "num": 2}, "at least start"),
@@ -69,7 +72,9 @@ def test_axis_values_lists_and_ranges():
                       ({"start": 0, "stop": 1, "step": 1e-9}, "more than 10000 values"),
                       ({"start": -1e38, "stop": 1e38, "step": 1.0}, "more than 10000 values"),
                       ({"start": 0, "stop": float("inf"), "num": 2}, "a finite number"),
-                      ("x", "non-empty list")):
+                      ("x", "non-empty list"),
+                      ([0.1, 0.2, 0.1], "gives 0.1 twice"),
+                      ({"start": 1, "stop": 1, "num": 2}, "gives 1 twice")):
         with pytest.raises(ConfigError, match=said):
             axis_values("learner.gamma", bad)
 

@@ -114,7 +114,19 @@ RANGE_HELP = "a non-empty list of values or a range {start, stop, num} or {start
 
 def axis_values(key: str, raw) -> list:
     """The values of one axis: a non-empty list, or a range (see :data:`RANGE_HELP`), of
-    finite numbers where numbers (the points are written to JSON, which has no inf)."""
+    finite numbers where numbers (the points are written to JSON, which has no inf), each
+    value once (a point listed twice would count its runs twice in the sweep's outputs)."""
+    values = _axis_values(key, raw)
+    seen = []
+    for v in values:
+        if v in seen:
+            raise ConfigError(f"axes.{key} = {raw!r} is not allowed: it gives {v!r} twice; "
+                              "list each value once (more runs of a point: seeds)")
+        seen.append(v)
+    return values
+
+
+def _axis_values(key: str, raw) -> list:
     where = f"axes.{key}"
     if isinstance(raw, list):
         if not raw:
@@ -147,6 +159,9 @@ def axis_values(key: str, raw) -> list:
         values = np.geomspace(r.start, r.stop, r.num)
     elif r.num is not None:
         values = np.linspace(r.start, r.stop, r.num)
+        if isinstance(r.start, int) and isinstance(r.stop, int) and \
+                all(float(v).is_integer() for v in values):  # 100..300 in 3: 100, 200, 300
+            return [int(v) for v in values]
     else:
         values = r.start + r.step * np.arange(count)
         if all(isinstance(x, int) for x in (r.start, r.stop, r.step)):
@@ -428,7 +443,7 @@ def check_metrics(sweep: Sweep, available, final: bool) -> list[str]:
                 f"a time limit (max_steps); evaluate.episodes = {sweep.spec.evaluate.episodes}")
     if missing and final:
         raise ConfigError(f"metric {missing[0]!r} is not allowed: the learner "
-                          f"{sweep.base.learner_spec.id!r} reports "
+                          f"{sweep.base.learner_spec.id!r} does not report it; "
                           + did_you_mean(missing[0], available))
     return missing
 

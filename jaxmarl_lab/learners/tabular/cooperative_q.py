@@ -171,9 +171,12 @@ class CooperativeQ:
 
     def check_options(self, env_options, options) -> None:
         if options.record_episode >= options.n_episodes:
+            given = "record_episode" in options.model_fields_set
             raise ConfigError(
-                f"learner.record_episode = {options.record_episode} is not allowed: it must "
-                f"be below learner.n_episodes = {options.n_episodes}")
+                f"learner.record_episode = {options.record_episode}"
+                f"{'' if given else ' (its default: the third episode, as in Fig. 16-20)'} is "
+                f"not allowed: it must be below learner.n_episodes = {options.n_episodes}; "
+                f"set it to the episode to trace, 0..{options.n_episodes - 1}")
 
     def hyper(self, options) -> Hyper:
         return Hyper(alpha=jnp.float32(options.alpha), gamma=jnp.float32(options.gamma),
