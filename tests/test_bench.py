@@ -189,9 +189,10 @@ def test_an_output_file_that_cannot_be_written_is_refused_before_the_bench(tmp_p
 
     monkeypatch.setattr(B, "entries", lambda quick: pytest.fail("the bench ran"))
     (tmp_path / "file").write_text("")
-    with pytest.raises(ConfigError, match=r"--json .* is a file, and the outputs need a dir"):
+    with pytest.raises(ConfigError, match=r"--json = '.*/file/b.json' is not allowed: its "
+                                          r"directory cannot be made \(a file is in the way"):
         B.run_bench(quick=True, json_path=str(tmp_path / "file" / "b.json"))
-    with pytest.raises(ConfigError, match=r"--scaling .* is a directory; give a file name"):
+    with pytest.raises(ConfigError, match=r"--scaling = .* is a directory; give a file name"):
         B.run_bench(quick=True, scaling=str(tmp_path))
 
 

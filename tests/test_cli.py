@@ -24,11 +24,8 @@ def test_train_resume_evaluate_smoke(tmp_path, capsys):
     assert json.loads((run_dir / "summary.json").read_text())["finished"] is False
     capsys.readouterr()
     assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0  # the cap is kept
-    assert "run.max_chunks = 2 (kept in the run's config) is reached at chunk 2" in \
-        capsys.readouterr().err
-    assert main(["train", "--resume", str(run_dir), "run.max_chunks=1", "--quiet"]) == 0
-    assert "run.max_chunks = 1 (given for this resume) is reached at chunk 2" in \
-        capsys.readouterr().err
+    assert "run.max_chunks = 2 (a resume keeps the run's unless given) is reached at chunk " \
+        "2" in capsys.readouterr().err
     assert main(["train", "--resume", str(run_dir), "run.max_chunks=null", "--quiet"]) == 0
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["finished"] is True

@@ -171,6 +171,14 @@ def test_a_ctrl_c_during_a_save_stops_once_the_checkpoint_is_written(tmp_path, m
     monkeypatch.setattr(checkpoint, "_save", real)
     checkpoint.save(mgr, 2, state, {"chunk": 2})  # no interrupt left pending
     assert mgr.latest_step() == 2
+    monkeypatch.setattr(checkpoint, "_save", interrupted)
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a process told to ignore it
+    try:
+        checkpoint.save(mgr, 3, state, {"chunk": 3})  # still ignored: no interrupt
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert mgr.latest_step() == 3
 
 
 def test_after_a_failed_save_only_orbax_write_coroutines_left_unawaited_are_quiet():

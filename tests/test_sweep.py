@@ -297,7 +297,15 @@ def test_an_interrupt_says_whether_the_sweep_can_be_resumed(tmp_path, monkeypatc
         run_sweep(path, out=str(tmp_path / "b"), quiet=True, log=lambda *_: None)
     assert caught.value.hint.endswith(str(tmp_path / "b"))
     monkeypatch.setattr(sweep_module, "_train_group", real)
-    assert run_sweep(resume=tmp_path / "b", quiet=True, log=lambda *_: None)["groups_skipped"] == 1
+
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_module, "_write_outputs", interrupt)  # after all training
+    with pytest.raises(Interrupted, match="resume with jaxmarl-lab sweep --resume"):
+        run_sweep(resume=tmp_path / "b", quiet=True, log=lambda *_: None)
+    monkeypatch.undo()
+    assert run_sweep(resume=tmp_path / "b", quiet=True, log=lambda *_: None)["groups_skipped"] == 2
 
 
 def test_several_processes_need_one_directory_and_a_run_each(tmp_path, monkeypatch):

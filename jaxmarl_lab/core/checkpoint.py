@@ -62,7 +62,8 @@ def _interrupts_after_the_save():
     Why: cut short, orbax leaves a temporary directory that its writer threads go on
     filling, so a run interrupted in its first save could be neither resumed nor removed
     (the threads wrote into it again after it was removed)."""
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, None):  # ignored, or not Python's
         yield
         return
     caught, err = [], sys.stderr  # the terminal's, not the save's held-back stderr
@@ -74,11 +75,7 @@ def _interrupts_after_the_save():
         print("interrupt: stopping once this checkpoint is written (Ctrl-C again to stop "
               "at once)", file=err, flush=True)
 
-    try:
-        before = signal.signal(signal.SIGINT, hold)
-    except ValueError:  # no signals here (an embedding interpreter)
-        yield
-        return
+    before = signal.signal(signal.SIGINT, hold)
     try:
         yield
     finally:

@@ -548,11 +548,9 @@ def train(cfg: Resolved, run_dir: Path | None = None, resume: bool = False,
                             "row": r} for r, name in sorted(_nonfinite(checked(state)).items())]
             cap = cfg.run.max_chunks
             if cap is not None and chunks_done >= cap:
-                kept = meta["config"].get("run", {}).get("max_chunks") == cap
-                where = "kept in the run's config" if kept else "given for this resume"
-                print(f"warning: run.max_chunks = {cap} ({where}) is reached "
-                      f"at chunk {chunks_done}, so this resume trains nothing; resume with "
-                      "run.max_chunks=null, or a larger count, to go on", file=sys.stderr,
+                print(f"warning: run.max_chunks = {cap} (a resume keeps the run's unless given) "
+                      f"is reached at chunk {chunks_done}, so this resume trains nothing; resume "
+                      "with run.max_chunks=null, or a larger count, to go on", file=sys.stderr,
                       flush=True)
             trained_s = _truncate_metrics(run_dir / "metrics.jsonl", chunks_done)
             _record_resume(run_dir, chunks_done, meta["config"], cfg.data)

@@ -771,9 +771,13 @@ def _check_output_file(option: str, path: str | None) -> None:
     if path is None:
         return
     if Path(path).is_dir():
-        raise ConfigError(f"{option} {path!r} is not allowed: it is a directory; give a file "
-                          "name")
-    check_out_dir(option, Path(path).parent)
+        raise ConfigError(f"{option} = {path!r} is not allowed: it is a directory; give a "
+                          "file name")
+    try:
+        check_out_dir(option, Path(path).parent)
+    except ConfigError:
+        raise ConfigError(f"{option} = {path!r} is not allowed: its directory cannot be made "
+                          "(a file is in the way)") from None
 
 
 def run_bench(quick: bool = False, json_path: str | None = None,

@@ -593,7 +593,18 @@ def run_sweep(path: str | Path | None = None, out: str | None = None,
     checkpoint. ``max_groups`` stops after training that many groups (tests). Returns the
     summary (``summary.json``); None of it is written when the sweep stopped early.
     ``distributed``: start jax.distributed first where the base config or the environment
-    asks for it (the command line's sweep does; jax must not have computed anything yet)."""
+    asks for it (the command line's sweep does; jax must not have computed anything yet).
+    A Ctrl-C is an :class:`~jaxmarl_lab.core.errors.Interrupted` that says how to go on."""
+    made = []  # the sweep directory, once it can be resumed
+    try:
+        return _run_sweep(path, out, resume, quiet, max_groups, log, distributed, made)
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Interrupted) or not made:
+            raise
+        raise Interrupted(f": resume with jaxmarl-lab sweep --resume {made[0]}") from exc
+
+
+def _run_sweep(path, out, resume, quiet, max_groups, log, distributed, made: list) -> dict:
     start = time.perf_counter()
     compiles0 = _COMPILES[0]
     if resume is not None:
@@ -624,6 +635,7 @@ def run_sweep(path: str | Path | None = None, out: str | None = None,
                               f"{jax.process_count()}: each one's checkpoints hold its share "
                               "of the runs")
         fresh = False
+        made.append(sweep_dir)
     else:
         sweep_dir = new_sweep_dir(sweep, out)
         if not _can_evaluate(sweep):
@@ -634,6 +646,7 @@ def run_sweep(path: str | Path | None = None, out: str | None = None,
         _write_json(sweep_dir / "groups.json", plan)
         _write_json(sweep_dir / "processes.json", {"count": jax.process_count()})
         fresh = True
+        made.append(sweep_dir)
     seeds = sweep.spec.seeds
     done_paths = [_own_dir(sweep_dir / "groups" / g["group"]) / "done.json" for g in plan]
     # a group is done where every process has its done.json; where one lost it, all of
@@ -689,11 +702,9 @@ def run_sweep(path: str | Path | None = None, out: str | None = None,
             _has_checkpoint(_own_dir(g)) for g in (sweep_dir / "groups").iterdir()))
         if removed:
             remove_partial(sweep_dir)
-        if isinstance(exc, KeyboardInterrupt) and not isinstance(exc, Interrupted):
-            raise Interrupted(
-                f" before any group's first checkpoint: there is nothing to resume, and "
-                f"{sweep_dir} was removed" if removed else
-                f": resume with jaxmarl-lab sweep --resume {sweep_dir}") from exc
+            if isinstance(exc, KeyboardInterrupt):
+                raise Interrupted(f" before any group's first checkpoint: there is nothing "
+                                  f"to resume, and {sweep_dir} was removed") from exc
         raise
     session_s = time.perf_counter() - start
     return _write_outputs(sweep, sweep_dir, plan, results, {
