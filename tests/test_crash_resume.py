@@ -163,22 +163,24 @@ def test_a_ctrl_c_during_a_save_stops_once_the_checkpoint_is_written(tmp_path, m
         real(*args)
 
     monkeypatch.setattr(checkpoint, "_save", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        checkpoint.save(mgr, 1, state, {"chunk": 1})
-    assert checkpoint.has_finished(tmp_path / "checkpoints") and mgr.latest_step() == 1
-    assert "stopping once this checkpoint is written" in capsys.readouterr().err
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # as it was
-    monkeypatch.setattr(checkpoint, "_save", real)
-    checkpoint.save(mgr, 2, state, {"chunk": 2})  # no interrupt left pending
-    assert mgr.latest_step() == 2
-    monkeypatch.setattr(checkpoint, "_save", interrupted)
-    before = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a process told to ignore it
+    # Python's own handler, as a terminal gives it (a job started in the background by a
+    # non-interactive shell, as CI may be, inherits SIGINT ignored)
+    original = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
+        with pytest.raises(KeyboardInterrupt):
+            checkpoint.save(mgr, 1, state, {"chunk": 1})
+        assert checkpoint.has_finished(tmp_path / "checkpoints") and mgr.latest_step() == 1
+        assert "stopping once this checkpoint is written" in capsys.readouterr().err
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # as it was
+        monkeypatch.setattr(checkpoint, "_save", real)
+        checkpoint.save(mgr, 2, state, {"chunk": 2})  # no interrupt left pending
+        assert mgr.latest_step() == 2
+        monkeypatch.setattr(checkpoint, "_save", interrupted)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a process told to ignore it
         checkpoint.save(mgr, 3, state, {"chunk": 3})  # still ignored: no interrupt
-        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN and mgr.latest_step() == 3
     finally:
-        signal.signal(signal.SIGINT, before)
-    assert mgr.latest_step() == 3
+        signal.signal(signal.SIGINT, original)
 
 
 def test_after_a_failed_save_only_orbax_write_coroutines_left_unawaited_are_quiet():

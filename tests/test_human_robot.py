@@ -128,7 +128,8 @@ def test_only_the_acting_process_learns_and_the_tables_keep_their_slots():
         assert changed_advisor.sum() == (1 if learns == "advisor" else 0)
     # a trial's end that calls the human changes who acts, not where the tables are
     robot, advisor = jnp.full_like(robot, 2.0), jnp.full_like(advisor, 1.0)
-    state = state.replace(inner=state.inner.replace(q=robot[None]), advisor_table=advisor)
+    state = state.replace(inner=state.inner.replace(q=robot[None]), advisor_table=advisor,
+                          process=jnp.int32(H.ROBOT))  # (trial 0 went to the advisor)
     new = learner._next_trial(state, jnp.bool_(True), TRIAL_U)  # L_ave = 0 < 1: called
     assert int(new.process) == H.ADVISOR
     np.testing.assert_array_equal(learner.robot_table(new), robot)
