@@ -1,12 +1,15 @@
+import re
 from pathlib import Path
 
 import pytest
 import yaml
 
 from jaxmarl_lab.core.config import (apply_overrides, dump_yaml, load_config, load_yaml,
-                                     parse_overrides, read_yaml)
+                                     parse_overrides, read_yaml, validate_model)
 from jaxmarl_lab.core.errors import ConfigError
 from conftest import ROOT
+
+GRID = f"{ROOT}/configs/gridworld_cq_lambda.yaml"
 
 
 def test_overrides_are_yaml_typed():
@@ -57,3 +60,33 @@ def test_resolved_config_fills_defaults():
 def test_every_shipped_config_validates(name):
     cfg = load_config(f"{ROOT}/configs/{name}")
     assert cfg.experiment and cfg.data["env"]["id"] and cfg.data["learner"]["id"]
+
+
+def test_seeds_are_32_bit():
+    """PRNGKey keeps a seed's low 32 bits (2**32 trained what seed 0 trains) and 2**63 was
+    an OverflowError traceback; 2**32 - 1 is the largest seed, though it is beyond int32."""
+    from jaxmarl_lab.experiments.transport_studies import StudyConfig
+
+    assert load_config(GRID, [f"run.seed={2**32 - 1}"]).run.seed == 2**32 - 1
+    for seed in (2**32, 2**63, 10**30):
+        with pytest.raises(ConfigError, match=rf"^run.seed = {seed} is not allowed: it must be "
+                                              r"at most 2\*\*32 - 1 = 4294967295 \(jax's PRNGKey"):
+            load_config(GRID, [f"run.seed={seed}"])
+    with pytest.raises(ConfigError, match=r"run.seed = -1 is not allowed: .*greater than or "
+                                          r"equal to 0"):
+        load_config(GRID, ["run.seed=-1"])
+    with pytest.raises(ConfigError, match=r"^study.test_seed = 4294967296 is not allowed"):
+        validate_model(StudyConfig, {"learners": {"a": "a.yaml"}, "test_seed": 2**32}, "study")
+
+
+@pytest.mark.parametrize("override", ["env.max_steps=3000000000", "learner.n_episodes=3000000000",
+                                      "learner.steps_per_chunk=99999999999",
+                                      "learner.collaborators=[[1], [3000000000]]"])
+def test_ints_are_within_int32(override):
+    """An int beyond int32 was an OverflowError traceback once it became an array."""
+    key, value = override.split("=")
+    with pytest.raises(ConfigError, match=rf"^{key} = {re.escape(value)} is not allowed: it "
+                                          r"must be within int32's range, \|x\| <= 2147483647"):
+        load_config(GRID, [override])
+    assert load_config(GRID, ["env.max_steps=2147483647"]).env_options.max_steps == 2**31 - 1
+

@@ -28,7 +28,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 import yaml
 from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationError,
-                      field_validator)
+                      ValidationInfo, field_validator)
 
 from jaxmarl_lab.core.errors import ConfigError, did_you_mean
 
@@ -40,6 +40,12 @@ _EXPONENT_FLOAT = re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)[eE][-+]?[0
 
 #: the largest finite float32: options become float32 arrays
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+#: ints are int32 once they are arrays (x64 off): |x| must stay below 2**31
+INT32_LIMIT = 2**31
+
+#: the largest seed: ``jax.random.PRNGKey`` keeps a seed's low 32 bits (x64 off)
+SEED_MAX = 2**32 - 1
 
 
 class _Loader(yaml.SafeLoader):
@@ -79,11 +85,48 @@ class Options(BaseModel):
     def _within_float32(cls, value):
         """Floats (and those in lists) within float32's range: beyond it, a value becomes inf
         once it is an array of the state (1e39, the same failure as inf itself)."""
-        values = value if isinstance(value, list | tuple) else [value]
-        if any(isinstance(v, float) and FLOAT32_MAX < abs(v) < math.inf for v in values):
+        if any(isinstance(v, float) and FLOAT32_MAX < abs(v) < math.inf for v in _leaves(value)):
             raise ValueError(f"it must be within float32's range, |x| <= {FLOAT32_MAX:.4g} "
                              "(beyond, it is inf once it is an array)")
         return value
+
+    @field_validator("*")
+    @classmethod
+    def _within_int32(cls, value, info: ValidationInfo):
+        """Ints (and those in lists) within int32's range: they become int32 arrays (x64
+        off), and one beyond it was an OverflowError traceback (``env.max_steps=3000000000``).
+        A :data:`Seed` has its own range."""
+        field = cls.model_fields.get(info.field_name) if info.field_name else None
+        if field is not None and _SEED in field.metadata:
+            return value
+        if any(isinstance(v, int) and not isinstance(v, bool) and abs(v) >= INT32_LIMIT
+               for v in _leaves(value)):
+            raise ValueError(f"it must be within int32's range, |x| <= {INT32_LIMIT - 1} "
+                             "(it becomes an int32 array)")
+        return value
+
+
+def _leaves(value):
+    """The scalars of ``value``: itself, or those in its (nested) lists and tuples."""
+    if isinstance(value, list | tuple):
+        for v in value:
+            yield from _leaves(v)
+    else:
+        yield value
+
+
+def _seed(value: int) -> int:
+    if value > SEED_MAX:
+        raise ValueError(f"it must be at most 2**32 - 1 = {SEED_MAX} (jax's PRNGKey keeps a "
+                         "seed's low 32 bits, so a larger one repeats a smaller seed)")
+    return value
+
+
+#: marks a :data:`Seed` field: its range is 0..2**32 - 1, not int32's
+_SEED = object()
+
+#: a seed of ``jax.random.PRNGKey``: 0 to 2**32 - 1
+Seed = Annotated[int, Field(ge=0), AfterValidator(_seed), _SEED]
 
 
 def _one_directory(name: str | None) -> str | None:
@@ -102,7 +145,7 @@ class RunConfig(Options):
     """How the host loop runs a training job. Only ``num_runs`` and ``seed`` change what is
     trained (the state's run axis and its keys); a resume may change any other key."""
 
-    seed: int = Field(0, ge=0, description="base seed; run i uses fold_in(PRNGKey(seed), i)")
+    seed: Seed = Field(0, description="base seed; run i uses fold_in(PRNGKey(seed), i)")
     num_runs: int = Field(16, ge=1, description="independent runs vmapped in one program")
     checkpoint_every: int = Field(10, ge=1, description="save a checkpoint every K chunks")
     max_to_keep: int = Field(3, ge=1, description="checkpoints kept on disk")

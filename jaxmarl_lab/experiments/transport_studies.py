@@ -43,7 +43,7 @@ import numpy as np
 from pydantic import AfterValidator, Field
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import (Options, Resolved, apply_overrides, parse_overrides,
+from jaxmarl_lab.core.config import (Options, Resolved, Seed, apply_overrides, parse_overrides,
                                      read_yaml, validate_model)
 from jaxmarl_lab.core.devices import process_allgather_json, process_share, sync_processes
 from jaxmarl_lab.core.errors import ConfigError
@@ -115,7 +115,7 @@ class StudyConfig(Options):
     learner_overrides: dict[str, list[str]] = Field({}, description="label -> key=value")
     seeds: int = Field(1, ge=1, description="models trained per setting")
     scenarios: int = Field(500, ge=1, description="test scenarios per setting")
-    test_seed: int = Field(12345, ge=0, le=2**32 - 1, description="seed of the test scenarios")
+    test_seed: Seed = Field(12345, description="seed of the test scenarios")
     max_agents: int = Field(10, ge=2, description="robot slots of the test env")
     test_max_steps: int | None = Field(None, ge=1, description="test time limit (default: "
                                        "the training config's)")

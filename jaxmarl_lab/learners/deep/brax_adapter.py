@@ -47,7 +47,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.sac import networks as sac_networks
 
-from jaxmarl_lab.core.config import (Options, RunName, apply_overrides, dump_yaml,
+from jaxmarl_lab.core.config import (Options, RunName, Seed, apply_overrides, dump_yaml,
                                      parse_overrides, read_yaml, validate_model)
 from jaxmarl_lab.core.errors import ConfigError, did_you_mean
 from jaxmarl_lab.core.spaces import Box
@@ -539,7 +539,7 @@ class SACTrainOptions(_TrainOptions):
 
 
 class BraxRunOptions(Options):
-    seed: int = Field(0, ge=0, description="brax's seed")
+    seed: Seed = Field(0, description="brax's seed")
     out_dir: str = Field("runs", min_length=1, description="root of run directories")
     name: RunName = Field(None, min_length=1, description="run directory name (default: time)")
     progress: bool = Field(True, description="show a progress bar")
