@@ -158,6 +158,7 @@ CASES = [
     ("train", ["train needs a CONFIG file or --resume RUN_DIR"]),
     ("train GRID --resume RUN", ["train takes a CONFIG file or --resume RUN_DIR, not both"]),
     ("train GRID run.name=a/../..", ["run.name = 'a/../..'", "one directory", "no '/'"]),
+    ("train GRID experiment=../x", ["experiment = '../x'", "one directory under out_dir"]),
     ("train --resume nothere", ["'nothere'", "does not exist"]),
     # -- overrides --------------------------------------------------------------------------
     ("train GRID oops", ["'oops'", "a.b=value"]),

@@ -106,11 +106,12 @@ def test_failed_start_leaves_no_directory(tmp_path, monkeypatch):
     fails(tmp_path / "runs", "run.name=a")  # what was there before stays
     fails(tmp_path / "runs")
     assert [p.name for p in (tmp_path / "runs" / "gridworld_cq_lambda").iterdir()] == ["other"]
-    # an experiment name that leads out of out_dir: still only what the run made, whether
-    # out_dir was there or not
+    # an experiment name that leads out of out_dir is refused before anything is made,
+    # whether out_dir was there or not
     (tmp_path / "mine").mkdir()
-    fails(tmp_path / "runs", "experiment=../mine")
-    fails(tmp_path / "new" / "runs", "experiment=../../mine")
+    for out, name in ((tmp_path / "runs", "../mine"), (tmp_path / "new" / "runs", "../../mine")):
+        assert main(["train", CONFIG, *TINY, f"run.out_dir={out}", "--quiet",
+                     f"experiment={name}"]) == 2
     assert (tmp_path / "mine").is_dir() and list((tmp_path / "mine").iterdir()) == []
     assert not (tmp_path / "new").exists()
 

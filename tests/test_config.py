@@ -90,3 +90,26 @@ def test_ints_are_within_int32(override):
         load_config(GRID, [override])
     assert load_config(GRID, ["env.max_steps=2147483647"]).env_options.max_steps == 2**31 - 1
 
+
+@pytest.mark.parametrize("name", ["../mine", "a/b", "/abs/path", "..", ".", "a\\b"])
+def test_experiment_names_one_directory_under_out_dir(name):
+    """out_dir/experiment/name: an experiment with '/' or '..' put the run outside out_dir."""
+    with pytest.raises(ConfigError, match=rf"^experiment = {re.escape(repr(name))} is not "
+                                          r"allowed: it names one directory under out_dir: "
+                                          r"no '/' and not '.' or '..'$"):
+        load_config(GRID, [f"experiment='{name}'"])
+    assert load_config(GRID, ["experiment=mine.v2"]).experiment == "mine.v2"
+
+
+def test_experiment_of_brax_and_study_files_names_one_directory():
+    from jaxmarl_lab.experiments.transport_studies import StudyConfig
+    from jaxmarl_lab.learners.deep.brax_adapter import BraxExperiment
+
+    with pytest.raises(ConfigError, match=r"^study.experiment = '../x' is not allowed: it "
+                                          "names one directory under runs"):
+        validate_model(StudyConfig, {"learners": {"a": "a.yaml"}, "experiment": "../x"}, "study")
+    with pytest.raises(ConfigError, match=r"^experiment = '/x' is not allowed: it names one "
+                                          "directory under out_dir"):
+        validate_model(BraxExperiment, {"experiment": "/x", "algorithm": "ppo", "env": {},
+                                        "train": {}})
+

@@ -129,16 +129,21 @@ _SEED = object()
 Seed = Annotated[int, Field(ge=0), AfterValidator(_seed), _SEED]
 
 
-def _one_directory(name: str | None) -> str | None:
-    """``run.name``'s check: it names one directory under out_dir/experiment."""
-    if name is not None and ("/" in name or "\\" in name or name in (".", "..")):
-        raise ValueError("it names one directory under out_dir/experiment: no '/' and "
-                         "not '.' or '..'")
-    return name
+def _one_directory(under: str):
+    """The check of a name that names one directory under ``under``."""
+    def check(name: str | None) -> str | None:
+        if name is not None and ("/" in name or "\\" in name or name in (".", "..")):
+            raise ValueError(f"it names one directory under {under}: no '/' and "
+                             "not '.' or '..'")
+        return name
+    return check
 
 
 #: ``run.name``: train's and train-brax's
-RunName = Annotated[str | None, AfterValidator(_one_directory)]
+RunName = Annotated[str | None, AfterValidator(_one_directory("out_dir/experiment"))]
+
+#: ``experiment``: the run directories are out_dir/experiment/name
+ExperimentName = Annotated[str, AfterValidator(_one_directory("out_dir"))]
 
 
 class RunConfig(Options):
@@ -175,7 +180,7 @@ class RunConfig(Options):
 
 
 class ExperimentConfig(Options):
-    experiment: str = Field(min_length=1)
+    experiment: ExperimentName = Field(min_length=1)
     env: dict[str, Any]
     learner: dict[str, Any]
     run: RunConfig = Field(default_factory=RunConfig)

@@ -43,8 +43,8 @@ import numpy as np
 from pydantic import AfterValidator, Field
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import (Options, Resolved, Seed, apply_overrides, parse_overrides,
-                                     read_yaml, validate_model)
+from jaxmarl_lab.core.config import (Options, Resolved, Seed, _one_directory, apply_overrides,
+                                     parse_overrides, read_yaml, validate_model)
 from jaxmarl_lab.core.devices import process_allgather_json, process_share, sync_processes
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.rollout import run_episode_queue
@@ -105,10 +105,14 @@ class Gate(Options):
     curriculum_every: int = Field(50, ge=1, description="training episodes per stage")
 
 
+#: ``study.experiment``: the outputs go to runs/<experiment> (without --out)
+StudyName = Annotated[str, AfterValidator(_one_directory("runs"))]
+
+
 class StudyConfig(Options):
     """A study file (see the module docstring)."""
 
-    experiment: str = Field("collective-transport", min_length=1)
+    experiment: StudyName = Field("collective-transport", min_length=1)
     learners: dict[str, str] = Field(min_length=1, description="label -> training config, "
                                      "relative to the study file")
     overrides: list[str] = Field([], description="key=value for every learner's config")

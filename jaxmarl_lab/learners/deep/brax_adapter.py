@@ -47,8 +47,8 @@ with contextlib.redirect_stdout(io.StringIO()):
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.sac import networks as sac_networks
 
-from jaxmarl_lab.core.config import (Options, RunName, Seed, apply_overrides, dump_yaml,
-                                     parse_overrides, read_yaml, validate_model)
+from jaxmarl_lab.core.config import (ExperimentName, Options, RunName, Seed, apply_overrides,
+                                     dump_yaml, parse_overrides, read_yaml, validate_model)
 from jaxmarl_lab.core.errors import ConfigError, did_you_mean
 from jaxmarl_lab.core.spaces import Box
 
@@ -546,7 +546,7 @@ class BraxRunOptions(Options):
 
 
 class BraxExperiment(Options):
-    experiment: str = Field(min_length=1)
+    experiment: ExperimentName = Field(min_length=1)
     algorithm: Literal["ppo", "sac"]
     env: dict[str, Any]
     network: dict[str, Any] = Field(default_factory=dict)
