@@ -57,6 +57,8 @@ CASES = [
     ("train GRID learner.temperature=.inf", ["learner.temperature = inf", "finite number"]),
     ("train GRID env.reward_target=.nan", ["env.reward_target = nan", "finite number"]),
     ("train GRID env.reward_target=1e39", ["env.reward_target = 1e+39", "float32's range"]),
+    ("train GRID run.num_runs=true", ["run.num_runs = True", "a number, not a boolean"]),
+    ("train GRID \"learner.gamma='0.9'\"", ["learner.gamma = '0.9'", "a number, not a string"]),
     ("train GRID env.max_steps=3000000000", ["env.max_steps = 3000000000", "int32's range"]),
     ("train GRID run.seed=4294967296", ["run.seed = 4294967296", "at most 2**32 - 1"]),
     ("train GRID learner.collaborators=[[0],[]]", ["learner.collaborators[0]", "[0]",

@@ -113,3 +113,46 @@ def test_experiment_of_brax_and_study_files_names_one_directory():
         validate_model(BraxExperiment, {"experiment": "/x", "algorithm": "ppo", "env": {},
                                         "train": {}})
 
+
+@pytest.mark.parametrize("override, said", [
+    ("run.num_runs=true", "run.num_runs = True is not allowed: it must be a number, not a "
+                          "boolean"),
+    ("learner.gamma=true", "learner.gamma = True is not allowed: it must be a number, not a "
+                           "boolean"),
+    ("learner.gamma=no", "learner.gamma = False is not allowed: it must be a number"),
+    ("run.max_chunks=true", "run.max_chunks = True is not allowed: it must be a number"),
+    ("learner.alpha0='0.1'", "learner.alpha0 = '0.1' is not allowed: it must be a number, not "
+                             "a string (write the number without quotes)"),
+    ("env.num_agents='2'", "env.num_agents = '2' is not allowed: it must be a number, not a "
+                           "string"),
+    ("learner.collaborators=[[true], []]", "learner.collaborators = [[True], []] is not "
+                                           "allowed: True in it is a boolean"),
+    ("learner.collaborators=[['1'], []]", "learner.collaborators = [['1'], []] is not "
+                                          "allowed: '1' in it is a string"),
+])
+def test_booleans_and_strings_are_not_numbers(override, said):
+    """pydantic's lax mode read true as 1 (run.num_runs=true trained one run) and '0.1' as
+    0.1; a number is refused unless it was written as one."""
+    with pytest.raises(ConfigError, match="^" + re.escape(said)):
+        load_config(GRID, [override])
+
+
+def test_booleans_and_strings_where_they_belong_still_pass(tmp_path):
+    cfg = load_config(GRID, ["learner.gamma=1", "run.tensorboard=true", "run.name='12'",
+                             "learner.exploration=epsilon_greedy", "run.max_chunks=null",
+                             "learner.collaborators=[[1], [0]]", "run.progress=no"])
+    assert cfg.learner_options.gamma == 1.0 and isinstance(cfg.learner_options.gamma, float)
+    assert cfg.run.tensorboard is True and cfg.run.name == "12" and cfg.run.progress is False
+    assert cfg.learner_options.collaborators == [[1], [0]]
+    game = f"{ROOT}/configs/climbing_game_ivq.yaml"
+    payoff = "[[11, -30, 0], [-30, 7, 6], [0, 0, 5]]"
+    assert load_config(game, ["env.game=custom", f"env.payoff={payoff}"]).env_options.payoff[0] \
+        == [11.0, -30.0, 0.0]
+    with pytest.raises(ConfigError, match=r"^env.payoff = .* is not allowed: True in it is a "
+                                          "boolean"):
+        load_config(game, ["env.game=custom", f"env.payoff={payoff.replace('11', 'true')}"])
+    path = tmp_path / "quoted.yaml"
+    path.write_text(re.sub(r"\n  alpha0: [^\n#]*", '\n  alpha0: "0.1"', Path(GRID).read_text()))
+    with pytest.raises(ConfigError, match=r"^learner.alpha0 = '0.1' is not allowed"):
+        load_config(path)
+

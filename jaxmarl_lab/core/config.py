@@ -80,6 +80,17 @@ class Options(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, populate_by_name=True,
                               allow_inf_nan=False)
 
+    @field_validator("*", mode="wrap")
+    @classmethod
+    def _no_coercion(cls, value, handler):
+        """No number made of a boolean or a string: pydantic's lax mode reads ``true`` as 1
+        (``run.num_runs=true`` trained one run) and ``'0.1'`` as 0.1."""
+        result = handler(value)
+        why = _coerced(value, result)
+        if why is not None:
+            raise ValueError(why)
+        return result
+
     @field_validator("*")
     @classmethod
     def _within_float32(cls, value):
@@ -113,6 +124,29 @@ def _leaves(value):
             yield from _leaves(v)
     else:
         yield value
+
+
+def _coerced(raw, out, nested: bool = False) -> str | None:
+    """Why ``out`` holds a number that pydantic made of a boolean or a string in ``raw``
+    (at the same place in lists, tuples and dicts), else None."""
+    if isinstance(out, int | float) and not isinstance(out, bool):
+        what = ("a boolean" if isinstance(raw, bool) else
+                "a string (write the number without quotes)" if isinstance(raw, str) else None)
+        if what is None:
+            return None
+        if nested:
+            return f"{raw!r} in it is {what}, and it must hold numbers there"
+        return f"it must be a number, not {what}"
+    pairs = []
+    if isinstance(out, list | tuple) and isinstance(raw, list | tuple) and len(out) == len(raw):
+        pairs = zip(raw, out)
+    elif isinstance(out, dict) and isinstance(raw, dict):
+        pairs = [(raw[k], o) for k, o in out.items() if k in raw]
+    for r, o in pairs:
+        why = _coerced(r, o, nested=True)
+        if why is not None:
+            return why
+    return None
 
 
 def _seed(value: int) -> int:
