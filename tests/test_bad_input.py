@@ -112,6 +112,7 @@ CASES = [
     ("train A_LIST", ["'A_LIST'", "must hold a mapping", "list"]),
     ("train EMPTY", ["'EMPTY'", "is empty"]),
     ("train NO_ENV_ID", ["missing required key 'env.id'", "'gridworld'"]),
+    ("train TWICE", ["'TWICE'", "the key 'learner' twice", "allowed once"]),
     ("train GRID run.out_dir=A_FILE", ["run.out_dir", "'A_FILE'", "is a file"]),
     ("train GRID run.name=TAKEN run.out_dir=.", ["run.name", "'TAKEN'", "already exists"]),
     ("render transport --out A_FILE", ["--out", "'A_FILE'", "is a file"]),
@@ -220,6 +221,8 @@ def workdir(tmp_path, monkeypatch, trained_run):
         Path(token).write_text((CONFIGS / name).read_text())
     grid = yaml.safe_load((CONFIGS / "gridworld_cq_lambda.yaml").read_text())
     Path("TYPO_TOP").write_text(yaml.safe_dump({**grid, "experimnt": "x"}))
+    Path("TWICE").write_text((CONFIGS / "gridworld_cq_lambda.yaml").read_text()
+                             + "learner:\n  id: q_lambda\n")
     Path("NO_ENV_ID").write_text(yaml.safe_dump({**grid, "env": {"num_agents": 2}}))
     Path("MALFORMED").write_text("env: {id: gridworld\nlearner: [")
     Path("BINARY").write_bytes(b"\xff\xfe\x00bad")

@@ -156,3 +156,28 @@ def test_booleans_and_strings_where_they_belong_still_pass(tmp_path):
     with pytest.raises(ConfigError, match=r"^learner.alpha0 = '0.1' is not allowed"):
         load_config(path)
 
+
+def test_a_key_twice_in_a_file_or_override_is_refused(tmp_path):
+    """YAML keeps a repeated key's last value: a second ``learner:`` replaced the first."""
+    text = Path(GRID).read_text()
+    top = text.index("learner:")
+    line = text[:top].count("\n") + 1
+    path = tmp_path / "twice.yaml"
+    path.write_text(text + "\nlearner:\n  id: q_lambda\n")
+    last = path.read_text().count("\n") - 1
+    with pytest.raises(ConfigError, match=rf"^config file '{re.escape(str(path))}' has the key "
+                                          rf"'learner' twice \(lines {line} and {last}\): a key "
+                                          r"is allowed once in a mapping \(YAML keeps only the "
+                                          r"last\)$"):
+        load_config(path)
+    path.write_text(text.replace("learner:\n", "learner:\n  gamma: 0.9\n  gamma: 0.8\n", 1))
+    with pytest.raises(ConfigError, match=rf"has the key 'gamma' twice \(lines {line + 1} and "
+                                          rf"{line + 2}\)"):
+        load_config(path)
+    with pytest.raises(ConfigError, match=r"^override 'learner.collaborators=\{a: 1, a: 2\}' "
+                                          r"has the key 'a' twice: a key is allowed once"):
+        parse_overrides(["learner.collaborators={a: 1, a: 2}"])
+    # a merge key's values may be overridden: that is no key twice
+    assert load_yaml("a: &x {p: 1, q: 2}\nb:\n  <<: *x\n  p: 3\n") == \
+        {"a": {"p": 1, "q": 2}, "b": {"p": 3, "q": 2}}
+

@@ -48,8 +48,39 @@ INT32_LIMIT = 2**31
 SEED_MAX = 2**32 - 1
 
 
+class DuplicateKeyError(yaml.YAMLError):
+    """A mapping of a YAML text has one key twice (YAML would keep only the last value)."""
+
+    def __init__(self, key, first: int, second: int):
+        super().__init__(f"the key {key!r} is there twice")
+        self.key, self.first, self.second = key, first, second
+
+    def sentence(self, what: str, lines: bool = True) -> str:
+        where = ("" if not lines else f" (line {self.first})" if self.first == self.second
+                 else f" (lines {self.first} and {self.second})")
+        return (f"{what} has the key {self.key!r} twice{where}: a key is allowed once in a "
+                "mapping (YAML keeps only the last)")
+
+
 class _Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that reads :data:`_EXPONENT_FLOAT` scalars as floats."""
+    """``yaml.SafeLoader`` that reads :data:`_EXPONENT_FLOAT` scalars as floats and refuses a
+    key twice in a mapping (``learner:`` twice silently kept the second)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor may be overridden
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    if key in seen:
+                        raise DuplicateKeyError(key, seen[key], line)
+                    seen[key] = line
+                except TypeError:  # an unhashable key: SafeLoader's own error follows
+                    continue
+        return super().construct_mapping(node, deep=deep)
 
 
 class _Dumper(yaml.SafeDumper):
@@ -283,6 +314,8 @@ def parse_overrides(items: list[str]) -> list[tuple[list[str], Any]]:
             raise ConfigError(f"override {item!r} is not of the form a.b=value")
         try:
             value = load_yaml(raw) if raw != "" else None
+        except DuplicateKeyError as exc:
+            raise ConfigError(exc.sentence(f"override {item!r}", lines=False)) from None
         except yaml.YAMLError:
             raise ConfigError(f"override {item!r} has a value that is not valid YAML") from None
         out.append((key.split("."), value))
@@ -324,6 +357,8 @@ def read_yaml(path: str | Path, written: bool = False) -> dict:
         raise ConfigError(f"config file {str(path)!r} is not UTF-8 text") from None
     try:
         data = yaml.safe_load(text) if written else load_yaml(text)
+    except DuplicateKeyError as exc:
+        raise ConfigError(exc.sentence(f"config file {str(path)!r}")) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
