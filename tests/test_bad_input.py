@@ -113,6 +113,7 @@ CASES = [
     ("train EMPTY", ["'EMPTY'", "is empty"]),
     ("train NO_ENV_ID", ["missing required key 'env.id'", "'gridworld'"]),
     ("train TWICE", ["'TWICE'", "the key 'learner' twice", "allowed once"]),
+    ("train TYPO_LEARNER", ["unknown key 'learnr'", "did you mean 'learner'"]),
     ("train GRID run.out_dir=A_FILE", ["run.out_dir", "'A_FILE'", "is a file"]),
     ("train GRID run.name=TAKEN run.out_dir=.", ["run.name", "'TAKEN'", "already exists"]),
     ("render transport --out A_FILE", ["--out", "'A_FILE'", "is a file"]),
@@ -223,6 +224,8 @@ def workdir(tmp_path, monkeypatch, trained_run):
     Path("TYPO_TOP").write_text(yaml.safe_dump({**grid, "experimnt": "x"}))
     Path("TWICE").write_text((CONFIGS / "gridworld_cq_lambda.yaml").read_text()
                              + "learner:\n  id: q_lambda\n")
+    Path("TYPO_LEARNER").write_text(yaml.safe_dump(
+        {("learnr" if k == "learner" else k): v for k, v in grid.items()}))
     Path("NO_ENV_ID").write_text(yaml.safe_dump({**grid, "env": {"num_agents": 2}}))
     Path("MALFORMED").write_text("env: {id: gridworld\nlearner: [")
     Path("BINARY").write_bytes(b"\xff\xfe\x00bad")

@@ -181,3 +181,10 @@ def test_a_key_twice_in_a_file_or_override_is_refused(tmp_path):
     assert load_yaml("a: &x {p: 1, q: 2}\nb:\n  <<: *x\n  p: 3\n") == \
         {"a": {"p": 1, "q": 2}, "b": {"p": 3, "q": 2}}
 
+
+def test_a_misspelled_section_says_so_with_a_hint(tmp_path):
+    """``learnr:`` said only "missing required key 'learner'"."""
+    path = tmp_path / "typo.yaml"
+    path.write_text(Path(GRID).read_text().replace("learner:", "learnr:", 1))
+    with pytest.raises(ConfigError, match=r"^unknown key 'learnr'; did you mean 'learner'\?$"):
+        load_config(path)

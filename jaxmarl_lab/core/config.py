@@ -302,7 +302,10 @@ def validate_model(model: type[BaseModel], data: Any, prefix: str = "") -> Any:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_describe(exc.errors()[0], prefix, model)) from None
+        errors = exc.errors()
+        # an unknown key first: 'learnr' explains the missing 'learner' (and has its hint)
+        err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
+        raise ConfigError(_describe(err, prefix, model)) from None
 
 
 def parse_overrides(items: list[str]) -> list[tuple[list[str], Any]]:
