@@ -271,6 +271,20 @@ def test_outputs_and_resume_skips_finished_groups(tmp_path):
     assert again["wall_time_s"] >= trained_s
 
 
+def test_a_sweep_name_is_one_directory_and_its_evaluation_seed_32_bits(tmp_path):
+    from jaxmarl_lab.experiments.sweep import load_sweep
+
+    path = sweep_file(tmp_path, axes={"learner.gamma": [0.9]})
+    path.write_text(path.read_text() + "name: x/../y\n")  # the sweep's, not the file's
+    with pytest.raises(ConfigError, match=r"name = 'x/../y' is not allowed: it names one "
+                                          r"directory under run.out_dir"):
+        load_sweep(path)
+    path = sweep_file(tmp_path, axes={"learner.gamma": [0.9]}, evaluate={"seed": 2**32 - 1})
+    assert load_sweep(path).spec.evaluate.seed == 2**32 - 1
+    with pytest.raises(ConfigError, match="at most 2\\*\\*32 - 1"):
+        load_sweep(sweep_file(tmp_path, axes={"learner.gamma": [0.9]}, evaluate={"seed": 2**32}))
+
+
 def test_an_interrupt_says_whether_the_sweep_can_be_resumed(tmp_path, monkeypatch):
     from jaxmarl_lab.core.errors import Interrupted
     from jaxmarl_lab.experiments import sweep as sweep_module

@@ -228,6 +228,8 @@ def test_heatmap_command_reuses_trained_models(tiny, capsys):
     (["heatmap", "scalability", "STUDY", "scalability.test_robots=[2, 2]"],
      "study.scalability.test_robots = [2, 2] is not allowed: each value may appear once"),
     (["heatmap", "obstacles", "STUDY"], "invalid choice"),
+    (["heatmap", "scalability", "STUDY", "learners={a/b: dqn.yaml}"],  # models/<label>-...
+     "study.learners.a/b.[key] = 'a/b' is not allowed: it names one directory under models"),
     (["reproduce", "collective-transport", "--preset", "fast"], "allowed: 'quick', 'full'"),
     (["reproduce", "cq-lambda-gridworld", "--preset", "quick"], "it has no presets"),
     (["reproduce", "cq-lambda-gridworld", "--runs", "1"], "--runs 1 is not allowed for "

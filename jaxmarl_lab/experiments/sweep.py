@@ -40,16 +40,16 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from pydantic import ConfigDict, Field, field_validator
+from pydantic import AfterValidator, ConfigDict, Field, field_validator
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import (Options, Resolved, apply_overrides, check_out_dir,
-                                     dump_yaml, read_yaml, validate_model)
+from jaxmarl_lab.core.config import (Options, Resolved, Seed, _one_directory, apply_overrides,
+                                     check_out_dir, dump_yaml, read_yaml, validate_model)
 from jaxmarl_lab.core.devices import (initialize_distributed, process_allgather_json,
                                      process_share, sync_processes)
 from jaxmarl_lab.core.errors import ConfigError, Interrupted, did_you_mean
@@ -67,18 +67,22 @@ class Objective(Options):
 
 class EvaluateOptions(Options):
     episodes: int = Field(0, ge=0, description="greedy episodes per run after training")
-    seed: int = Field(12345, ge=0, le=2**32 - 1, description="seed of the evaluation scenarios")
+    seed: Seed = Field(12345, description="seed of the evaluation scenarios")
 
 
 class HeatmapOptions(Options):
     metric: str | None = Field(None, min_length=1, description="default: the objective")
 
 
+#: a sweep's ``name``: its directory is run.out_dir/sweep-<name>-<time>
+SweepName = Annotated[str | None, AfterValidator(_one_directory("run.out_dir"))]
+
+
 class SweepFile(Options):
     base: str = Field(min_length=1, description="base config, relative to the sweep file")
     base_config: dict[str, Any] | None = Field(
         None, description="the base config itself (sweep.yaml of a sweep directory has it)")
-    name: str | None = Field(None, min_length=1, description="default: the file's stem")
+    name: SweepName = Field(None, min_length=1, description="default: the file's stem")
     overrides: dict[str, Any] = Field(default_factory=dict)
     axes: dict[str, Any] = Field(min_length=1)
     seeds: int = Field(ge=1, description="runs per point")

@@ -105,6 +105,9 @@ class Gate(Options):
     curriculum_every: int = Field(50, ge=1, description="training episodes per stage")
 
 
+#: a learner's label in ``study.learners``: its models go to models/<label>-<hash>
+StudyLabel = Annotated[str, AfterValidator(_one_directory("models"))]
+
 #: ``study.experiment``: the outputs go to runs/<experiment> (without --out)
 StudyName = Annotated[str, AfterValidator(_one_directory("runs"))]
 
@@ -113,8 +116,8 @@ class StudyConfig(Options):
     """A study file (see the module docstring)."""
 
     experiment: StudyName = Field("collective-transport", min_length=1)
-    learners: dict[str, str] = Field(min_length=1, description="label -> training config, "
-                                     "relative to the study file")
+    learners: dict[StudyLabel, str] = Field(min_length=1, description="label -> training "
+                                            "config, relative to the study file")
     overrides: list[str] = Field([], description="key=value for every learner's config")
     learner_overrides: dict[str, list[str]] = Field({}, description="label -> key=value")
     seeds: int = Field(1, ge=1, description="models trained per setting")
