@@ -112,6 +112,8 @@ CASES = [
     ("train A_LIST", ["'A_LIST'", "must hold a mapping", "list"]),
     ("train EMPTY", ["'EMPTY'", "is empty"]),
     ("train NO_ENV_ID", ["missing required key 'env.id'", "'gridworld'"]),
+    ("train TYPO_ID", ["missing required key 'env.id' ('env.idd' is no key: did you mean "
+                       "'id'?)", "'gridworld'"]),
     ("train TWICE", ["'TWICE'", "the key 'learner' twice", "allowed once"]),
     ("train TYPO_LEARNER", ["unknown key 'learnr'", "did you mean 'learner'"]),
     ("train GRID run.out_dir=A_FILE", ["run.out_dir", "'A_FILE'", "is a file"]),
@@ -227,6 +229,7 @@ def workdir(tmp_path, monkeypatch, trained_run):
     Path("TYPO_LEARNER").write_text(yaml.safe_dump(
         {("learnr" if k == "learner" else k): v for k, v in grid.items()}))
     Path("NO_ENV_ID").write_text(yaml.safe_dump({**grid, "env": {"num_agents": 2}}))
+    Path("TYPO_ID").write_text(yaml.safe_dump({**grid, "env": {"idd": "gridworld"}}))
     Path("MALFORMED").write_text("env: {id: gridworld\nlearner: [")
     Path("BINARY").write_bytes(b"\xff\xfe\x00bad")
     Path("A_LIST").write_text("- env\n- learner\n")

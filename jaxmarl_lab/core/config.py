@@ -19,6 +19,7 @@ and :func:`dump_yaml`: PyYAML's YAML 1.1 rules, plus YAML 1.2's floats without a
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import re
 import stat
@@ -401,7 +402,11 @@ class Resolved:
         for section, ids, names in (("env", env_data, list_envs),
                                     ("learner", learner_data, list_learners)):
             if "id" not in ids:
-                raise ConfigError(f"missing required key '{section}.id'; allowed: "
+                keys = [k for k in ids if isinstance(k, str)]
+                typo = [k for k in keys if k.lower() == "id"] or difflib.get_close_matches(
+                    "id", keys, n=1, cutoff=0.6)
+                hint = f" ('{section}.{typo[0]}' is no key: did you mean 'id'?)" if typo else ""
+                raise ConfigError(f"missing required key '{section}.id'{hint}; allowed: "
                                   + ", ".join(repr(n) for n in names()))
         self.env_spec = env_spec(str(env_data.pop("id")))
         self.learner_spec = learner_spec(str(learner_data.pop("id")))
