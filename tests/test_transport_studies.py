@@ -252,6 +252,10 @@ def test_heatmap_command_reuses_trained_models(tiny, capsys):
      "study.learner_overrides.TD3 has 'learner.tau=2'"),
     (["heatmap", "scalability", "STUDY", "overrides=[run.on_nonfinite=drop_run]"],
      "run.on_nonfinite = 'drop_run' is not allowed for study.learners.DQN"),
+    (["heatmap", "scalability", "STUDY", "overrides=[run.distributed=true]"],
+     "run.distributed is not allowed in study.learners.DQN"),
+    (["heatmap", "scalability", "STUDY", "learner_overrides={TD3: [run.num_processes=2]}"],
+     "run.num_processes is not allowed in study.learners.TD3"),
 ])
 def test_bad_study_input_is_one_sentence(tmp_path, capsys, args, message):
     path = _write_tiny_study(tmp_path)

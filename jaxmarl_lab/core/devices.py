@@ -101,7 +101,7 @@ def distributed_by_environment() -> bool:
     return os.environ.get("JAXMARL_DISTRIBUTED", "0") not in ("", "0")
 
 
-_PROCESS_SETTINGS = ("coordinator_address", "num_processes", "process_id")
+PROCESS_SETTINGS = ("coordinator_address", "num_processes", "process_id")
 
 
 def initialize_distributed(run) -> bool:
@@ -114,7 +114,7 @@ def initialize_distributed(run) -> bool:
     from jaxmarl_lab.core.errors import ConfigError
 
     if not (run.distributed or distributed_by_environment()):
-        given = [f"run.{name} = {getattr(run, name)!r}" for name in _PROCESS_SETTINGS
+        given = [f"run.{name} = {getattr(run, name)!r}" for name in PROCESS_SETTINGS
                  if getattr(run, name) is not None]
         if given:
             raise ConfigError(f"{', '.join(given)} set, but run.distributed is false: set "

@@ -45,7 +45,8 @@ from pydantic import AfterValidator, Field
 from jaxmarl_lab.core import checkpoint
 from jaxmarl_lab.core.config import (Options, Resolved, Seed, _one_directory, apply_overrides,
                                      parse_overrides, read_yaml, validate_model)
-from jaxmarl_lab.core.devices import process_allgather_json, process_share, sync_processes
+from jaxmarl_lab.core.devices import (PROCESS_SETTINGS, process_allgather_json, process_share,
+                                      sync_processes)
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.rollout import run_episode_queue
 from jaxmarl_lab.core.runner import init_states, read_summary, train
@@ -210,6 +211,14 @@ def learner_config(study: StudyConfig, base_dir: Path, label: str) -> dict:
     if env_id != "transport":
         raise ConfigError(f"study.learners.{label} = {str(path)!r} is not allowed: its env.id "
                           f"is {env_id!r}; the studies need 'transport'")
+    given = [key for key in ("distributed",) + PROCESS_SETTINGS
+             if data.get("run", {}).get(key) not in (None, False)]
+    if given:  # heatmap starts its processes before it reads any learner config
+        raise ConfigError(
+            f"{', '.join(f'run.{k}' for k in given)} is not allowed in study.learners.{label} "
+            f"({str(path)!r}): a study's models are split over processes by "
+            "$JAXMARL_DISTRIBUTED=1 and $JAX_COORDINATOR_ADDRESS, $JAX_NUM_PROCESSES, "
+            "$JAX_PROCESS_ID (docs/devices.md); a learner config's would be ignored")
     if data.get("run", {}).get("on_nonfinite") == "drop_run":
         raise ConfigError(f"run.on_nonfinite = 'drop_run' is not allowed for study.learners."
                           f"{label}: every model of a study is tested, and a dropped one would "
