@@ -161,6 +161,33 @@ def test_ddpg_actor_step_raises_the_critics_value_of_its_actions():
     assert value(new["actor"]) > value(params["actor"])
 
 
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_the_actor_steps_on_the_critic_after_its_update(algo):
+    """L_pi = -mean Q_1(o, actor(o)) is taken with the critic this learning step produced
+    (Fujimoto et al.'s order, and DDPG's): the actor's Adam step equals one computed by hand
+    from the new critic and differs from one from the critic before its step. A large
+    learning rate moves the critic far enough for Adam's sign-like first step to tell."""
+    env, lrn, static, params, target, opt_state, batch = _learn_parts(algo)
+    h = hyper(gamma=0.9, learning_rate=0.5)
+    new, *_ = lrn.learn(env, static, h, params, target, opt_state, batch,
+                        jax.random.PRNGKey(2), jnp.int32(2))  # an actor step for TD3 too
+    actor, critic = lrn.nets(env, static)
+    x = ctde.features(env, batch["obs"])
+
+    def actor_step(pc):
+        def loss(pa):
+            return -lrn.critic_values(static, critic, pc, x, actor.apply(pa, x))[0].mean()
+        return ctde.adam_step(static, params["actor"], jax.grad(loss)(params["actor"]),
+                              opt_state["actor"], 0.5)[0]
+
+    def close(a, b):
+        return all(np.allclose(u, v, rtol=1e-5, atol=1e-6)
+                   for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    assert close(new["actor"], actor_step(new["critic"]))
+    assert not close(new["actor"], actor_step(params["critic"]))
+
+
 def test_td3_learn_trains_both_critics_on_the_min_target_and_delays_actor_and_targets():
     """The loss is the sum of both critics' MSE to y = r + gamma (1 - done) min_k Q'_k(o', a');
     with soft targets and policy_delay 2 the actor and the targets stay on an odd learning
