@@ -233,6 +233,28 @@ def test_td3_delays_the_actor_and_ddpg_does_not():
             assert changed(target, s.target_params) == actor_moves, (algo, updates)
 
 
+def test_the_learning_steps_count_from_one_in_a_run():
+    """``learn`` is told the 1-based number of the learning step it takes: with a hard copy
+    every 2 steps the target stays through a run's first learning step and takes the
+    online network at its second (0-based, the copy would come at the first)."""
+    cfg = small_config("dqn", learner={"learning_starts": 1, "batch_size": 2,
+                                       "target_every": 2}, run={"num_runs": 1})
+    lrn = cfg.learner_spec.learner
+    state = jax.tree.map(lambda x: x[0], init_states(cfg))
+    step = jax.jit(lambda s: lrn.env_step(s)[0])
+    first_target = state.target_params
+    seen = {}
+    while int(state.updates) < 2:
+        state = step(state)
+        seen[int(state.updates)] = state
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    assert same(seen[1].target_params, first_target)
+    assert not same(seen[1].params, first_target)
+    assert same(seen[2].target_params, seen[2].params)
+
+
 def test_hard_and_soft_target_updates():
     cfg = small_config("dqn", learner={"target_every": 3})
     static = cfg.learner_spec.learner.make_static(cfg.learner_options)
