@@ -70,6 +70,23 @@ def test_the_predator_strikes_at_the_prey_centre_at_its_speed_or_patrols_to_the_
     np.testing.assert_allclose([far.qvx[0], far.qvy[0]], [30.0, 0.0], atol=1e-4)
 
 
+def test_an_inactive_robot_beside_the_predator_is_neither_struck_at_nor_sees_it():
+    """Robot 3 off (not in use) 10 from the predator, the active ones 40-60 away: with
+    R_p = 30 the predator still patrols to the rally point, and with R2 = 30 nobody sees it
+    (no safe places). An inactive robot exerts and senses nothing."""
+    env, params = small()
+    state = crafted(env, params).replace(px=jnp.array([0.0, 10.0, 0.0, 60.0]),
+                                         py=jnp.array([0.0, 0.0, 10.0, 0.0]),
+                                         active=jnp.array([True, True, True, False]))
+    far = jax.jit(env._move_predators)(state, params.replace(prey_detection=jnp.float32(30.0)))
+    np.testing.assert_allclose([far.qvx[0], far.qvy[0]], [30.0, 0.0], atol=1e-4)
+    unseen = env._safe_places(state, params.replace(predator_detection=jnp.float32(30.0)))
+    assert int(unseen.seen) == 0
+    seen = env._safe_places(state.replace(active=jnp.ones(4, bool)),
+                            params.replace(predator_detection=jnp.float32(30.0)))
+    assert int(seen.seen) == 1  # the same robot, in use, sees it
+
+
 def test_reward_is_capped_neighbour_count():
     env, params = make("predator_flocking", max_agents=9, n_obstacles=0, n_predators=0,
                        max_steps=5, attack_step=4)
