@@ -217,6 +217,9 @@ def test_a_run_dropped_for_a_nan_is_no_seed_of_its_point(tmp_path):
     group = out / "groups" / "g000"
     assert not (group / "figures").exists()
     assert (group / "points" / "p000" / "figures" / "learning_curve.png").stat().st_size
+    pooled = json.loads((group / "summary.json").read_text())["sweep_group"]
+    assert pooled["points"] == [0, 1] and pooled["seeds"] == 2
+    assert "sweep_group.pooled" in (group / "summary.md").read_text()
     assert (group / "points" / "p001").exists() == (len(done["dropped"]) < 2)
     with open(out / "tables" / "sweep.csv") as f:
         rows = list(csv.DictReader(f))

@@ -778,6 +778,11 @@ def _train_group(sweep: Sweep, group: dict, configs: list[Resolved], gdir: Path,
     runs = measure(sweep, configs, result.state, process_share(cfg.run.num_runs), dropped)
     _point_figures(configs[0].learner_spec.learner, result.state, group["points"], seeds,
                    process_share(cfg.run.num_runs), dropped, own)
+    # the runner's summary of the group pools points whose settings differ: say so in it
+    write_summary(own, {"sweep_group": {
+        "group": group["group"], "points": group["points"], "seeds": seeds,
+        "pooled": "these numbers pool the runs of every point of this group; each point's "
+                  "are in the sweep's tables/sweep.csv, its figures in points/pNNN/figures/"}})
     # every process's runs (in run order: the shares are contiguous), chunks and finish
     shares = process_allgather_json({"runs": [{m: _json_number(v) for m, v in r.items()}
                                               for r in runs],
