@@ -158,6 +158,11 @@ CASES = [
     ("train --resume A_DIR", ["'A_DIR'", "is not a run", "config.yaml"]),
     ("train --resume A_FILE", ["'A_FILE'", "is not a run"]),
     ("evaluate A_DIR", ["'A_DIR'", "is not a run"]),
+    # another team for a learner whose tables are its agents': that, not its options' check
+    ("evaluate RUN num_agents=3", ["['num_agents=3']", "not allowed for a 'cq_lambda' run",
+                                   "change the team"]),
+    ("evaluate RUN learner.gamma=0.5", ["'learner.gamma=0.5'", "not allowed in evaluate",
+                                        "env options"]),
     ("train --resume NO_CKPT", ["'NO_CKPT'", "no finished checkpoint", "nothing to resume"]),
     ("train --resume RUN learner.gamma=0.5", ["'learner.gamma=0.5'", "hyper.gamma",
                                                "only run.* keys"]),

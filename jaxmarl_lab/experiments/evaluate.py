@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmarl_lab.core import checkpoint
-from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides
+from jaxmarl_lab.core.config import Resolved, apply_overrides, parse_overrides, validate_model
 from jaxmarl_lab.core.errors import ConfigError
 from jaxmarl_lab.core.rollout import run_episodes
 from jaxmarl_lab.core.runner import (init_states, load_run_config, read_summary, run_keys,
@@ -43,14 +43,36 @@ def rollout_greedy(learner, state, env, params, key, episodes: int, max_steps: i
                         episodes, max_steps)
 
 
-def eval_config(cfg: Resolved, overrides) -> Resolved:
-    """``cfg`` with env overrides (``key=value`` or ``env.key=value``) applied."""
-    items = [o if o.startswith("env.") else f"env.{o}" for o in overrides]
-    for keys, _ in parse_overrides(items):
+def _env_overrides(overrides) -> list:
+    """The parsed env overrides (``key=value`` or ``env.key=value``); a key of another
+    section (``learner.gamma=0.5``) and ``env.id`` are refused."""
+    for o in overrides:
+        key = o.split("=", 1)[0]
+        if "." in key and key.split(".", 1)[0] in ("experiment", "learner", "run"):
+            raise ConfigError(f"override {o!r} is not allowed in evaluate: it takes env "
+                              "options (key=value or env.key=value); the learner's and the "
+                              "run's options are those the run was trained with")
+    parsed = parse_overrides([o if o.startswith("env.") else f"env.{o}" for o in overrides])
+    for keys, _ in parsed:
         if keys[1:2] == ["id"]:
             raise ConfigError("override 'env.id' is not allowed in evaluate: a model is "
                               "evaluated on the env it was trained on, with other options")
-    return Resolved(apply_overrides(cfg.data, parse_overrides(items)))
+    return parsed
+
+
+def eval_config(cfg: Resolved, overrides) -> Resolved:
+    """``cfg`` with env overrides (``key=value`` or ``env.key=value``) applied."""
+    return Resolved(apply_overrides(cfg.data, _env_overrides(overrides)))
+
+
+def _env_alone(cfg: Resolved, overrides):
+    """The env of ``cfg`` with ``overrides``, its options validated without the learner's
+    (whose checks against the team, such as cq_lambda's one collaborators list per agent,
+    would refuse another team in their own words)."""
+    data = apply_overrides(cfg.data, _env_overrides(overrides))["env"]
+    options = validate_model(cfg.env_spec.options, {k: v for k, v in data.items() if k != "id"},
+                             "env")
+    return cfg.env_spec.build(options)[0]
 
 
 def _same_spaces(a, b) -> bool:
@@ -109,14 +131,16 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
                                      for keys, _ in parse_overrides(list(overrides))):
         raise ConfigError(f"--max-steps {max_steps} and the override max_steps= are not "
                           "allowed together: both set the episodes' step limit; give one")
-    test_cfg = eval_config(cfg, overrides) if overrides else cfg
-    env, params = test_cfg.build_env()
-    trained_env = cfg.build_env()[0] if overrides else env
-    if not getattr(learner, "shared_policy", False) and not _same_team(env, trained_env):
+    trained_env = cfg.build_env()[0] if overrides else None
+    if (overrides and not getattr(learner, "shared_policy", False)
+            and not _same_team(_env_alone(cfg, overrides), trained_env)):
         raise ConfigError(
             f"env overrides {list(overrides)} are not allowed for a {cfg.learner_spec.id!r} "
             "run: they change the team or its spaces, and this learner's policy belongs to "
             "its agents (the deep CTDE learners share one network and can be evaluated so)")
+    test_cfg = eval_config(cfg, overrides) if overrides else cfg
+    env, params = test_cfg.build_env()
+    trained_env = env if trained_env is None else trained_env
     if not _same_spaces(env, trained_env):  # the shared network's inputs and outputs
         raise ConfigError(
             f"env overrides {list(overrides)} are not allowed: they change what a robot "
