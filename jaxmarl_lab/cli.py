@@ -87,19 +87,24 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true", help="no progress bars")
 
     ev = sub.add_parser("evaluate", help="greedy evaluation of a run's latest checkpoint")
-    ev.add_argument("run_dir")
+    ev.add_argument("run_dir", help="a run directory that train wrote, e.g. "
+                    "runs/EXPERIMENT/NAME")
     ev.add_argument("--episodes", type=_positive_int, default=100,
                     help="greedy episodes per run (default 100)")
     ev.add_argument("--max-steps", type=_positive_int, default=None,
                     help="the episodes' step limit (default: the env's max_steps)")
     ev.add_argument("overrides", nargs="*", default=[],
                     help="env options to test under, e.g. num_agents=8 failure_fraction=0.5")
-    ev.add_argument("--seed", type=_seed, default=12345, help="seed of the test scenarios")
+    ev.add_argument("--seed", type=_seed, default=12345, help="seed of the test scenarios "
+                    "(default 12345)")
 
     rep = sub.add_parser("reproduce", help="reproduce a paper's tables and figures")
-    rep.add_argument("name")
-    rep.add_argument("--runs", type=_positive_int, default=None, help="independent runs")
-    rep.add_argument("--out", default="runs", help="root directory for the outputs")
+    rep.add_argument("name", help="the reproduction, e.g. cq-lambda-gridworld (jaxmarl-lab "
+                     "list names them all)")
+    rep.add_argument("--runs", type=_positive_int, default=None, help="independent runs "
+                     "(default: the reproduction's own, e.g. 1000 for cq-lambda-gridworld)")
+    rep.add_argument("--out", default="runs", help="root directory for the outputs (default "
+                     "runs): they go to OUT/reproduce/NAME/<time>/")
     rep.add_argument("--quiet", action="store_true", help="no progress bars")
 
     rep.add_argument("--preset", default=None, help="a reproduction's preset, e.g. quick or "
@@ -128,9 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("overrides", nargs="*", default=[],
                      help="env options, e.g. num_agents=8 gate=true")
     ren.add_argument("--out", required=True, help="directory for the figures")
-    ren.add_argument("--seed", type=_seed, default=0)
-    ren.add_argument("--steps", type=_positive_int, default=4500, help="at most this many")
-    ren.add_argument("--episodes", type=_positive_int, default=1)
+    ren.add_argument("--seed", type=_seed, default=0, help="seed of the episodes (default 0)")
+    ren.add_argument("--steps", type=_positive_int, default=4500,
+                     help="at most this many steps per episode (default 4500)")
+    ren.add_argument("--episodes", type=_positive_int, default=1,
+                     help="episodes drawn, a figure each; the GIF is of the first (default 1)")
     return parser
 
 

@@ -382,3 +382,16 @@ def test_a_disk_error_before_the_first_checkpoint_offers_no_resume(tmp_path, mon
                           "first checkpoint, so there is nothing to resume")
     assert "--resume" not in err
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("line, said", [
+    ("reproduce --help", ["jaxmarl-lab list", "default runs", "default: the reproduction's"]),
+    ("evaluate --help", ["a run directory", "default 12345"]),
+    ("render --help", ["default 0", "default 4500", "default 1"])])
+def test_help_names_what_a_positional_takes_and_the_defaults(line, said, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(line.split())
+    assert exit_.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for fragment in said:
+        assert fragment in text, (fragment, text)
