@@ -414,9 +414,10 @@ def test_a_share_of_a_group_is_measured_as_those_runs_of_the_whole(tmp_path, mon
 def test_an_unknown_metric_is_refused_before_training(tmp_path):
     path = sweep_file(tmp_path, overrides=TINY_GRID, axes={"learner.alpha0": [0.5, 0.9]},
                       metrics=["agent0.steps_to_optimality_mea"])
-    with pytest.raises(ConfigError, match="did you mean 'agent0.steps_to_optimality_mean'"):
+    with pytest.raises(ConfigError, match="did you mean 'agent0.steps_to_optimality_mean'.*"
+                       "; the sweep directory .*out was removed"):
         run_sweep(path, out=str(tmp_path / "out"), quiet=True)
-    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "out").exists()  # the sweep's start line named it
 
 
 def test_flatten_summary():

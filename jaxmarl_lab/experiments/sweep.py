@@ -727,6 +727,9 @@ def _run_sweep(path, out, resume, quiet, max_groups, log, distributed, made: lis
             if isinstance(exc, KeyboardInterrupt):
                 raise Interrupted(f" before any group's first checkpoint: there is nothing "
                                   f"to resume, and {sweep_dir} was removed") from exc
+            if isinstance(exc, ConfigError):  # the start line named the directory
+                raise ConfigError(f"{exc}; the sweep directory {sweep_dir} was removed") \
+                    from None
         raise
     session_s = time.perf_counter() - start
     return _write_outputs(sweep, sweep_dir, plan, results, {
