@@ -425,6 +425,8 @@ def test_greedy_selection_keeps_the_network_that_scored_best_on_fixed_episodes(t
     # and at least what the last network scores (it was compared after the last chunk)
     assert learner.greedy_score(state) <= state.best_score + 1e-7
     assert 0 <= float(state.best_score) <= 1.001 and int(state.best_episode) > 0
+    assert result.summary["best_model_selected_by"] == "greedy"
+    assert result.summary["best_window_success_rate"][0] == round(float(state.best_score), 4)
 
 
 def test_selection_score_counts_team_episodes_or_each_agents_own():
@@ -470,4 +472,5 @@ def test_ddqn_trains_on_every_env_with_discrete_actions(env, tmp_path):
     result = train(cfg, tmp_path / env["id"], quiet=True)
     assert result.summary["episodes"] == [6, 6]
     assert min(result.summary["learning_steps"]) > 0
+    assert result.summary["best_model_selected_by"] == "training"
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(result.state.params))

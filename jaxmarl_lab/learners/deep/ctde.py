@@ -503,7 +503,10 @@ class CTDE:
             "training_success_rate": np.round(success, 4).tolist(),
             "last_window_success_rate": np.round(np.asarray(state.last_window[:, 0]),
                                                  4).tolist(),
+            # the best model's selection score (select_by: training, its window's success
+            # rate; greedy, its greedy episodes' with the 1e-3 tie-break to the faster model)
             "best_window_success_rate": np.round(np.asarray(state.best_score), 4).tolist(),
+            "best_model_selected_by": state.static.select_by,
             "best_model_episode": np.asarray(state.best_episode).tolist(),
             "learning_steps": np.asarray(state.updates).tolist(),
             "env_steps": np.asarray(state.step).tolist(),
