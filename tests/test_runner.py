@@ -227,6 +227,11 @@ def test_run_directory_layout_and_metrics(tiny_cfg, tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["finished"] and summary["num_runs"] == 3
     assert {a["agent"] for a in summary["agents"]} == {0, 1}
+    n = tiny_cfg.learner_options.n_episodes  # the two measures' units, said where they are
+    assert summary["units"]["steps_to_optimality"].startswith(f"episodes (a run that never "
+                                                              f"got there counts n_episodes "
+                                                              f"+ 1 = {n + 1})")
+    assert "env steps per episode" in summary["units"]["steps_to_near_optimality"]
     first = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[0])
     assert first["chunk"] == 1 and [r["run"] for r in first["runs"]] == [0, 1, 2]
     assert "episodes/agent1" in first["runs"][0] and "mean_abs_td/agent0" in first["runs"][0]

@@ -695,7 +695,12 @@ class QLambda:
         active = np.asarray(state.env_state.active)
         opt = convergence.episodes_to_optimality(greedy)
         near = convergence.near_optimality(lengths, state.static.near_window)
-        out = {"num_runs": int(greedy.shape[0]), "agents": []}
+        out = {"num_runs": int(greedy.shape[0]), "agents": [], "units": {
+            # the papers' names; the two count different things
+            "steps_to_optimality": f"episodes (a run that never got there counts "
+                                   f"n_episodes + 1 = {greedy.shape[2] + 1})",
+            "steps_to_near_optimality": f"env steps per episode (the mean of the last "
+                                        f"{state.static.near_window} episodes)"}}
 
         def stat(x, fn):
             x = x[np.isfinite(x)]
