@@ -25,7 +25,7 @@ def test_train_writes_a_run_directory(tmp_path):
     run_dir = new_run_dir(cfg)
     result = train(cfg, run_dir=run_dir, quiet=True)
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert result.summary["finished"] and summary["episodes"] == 2
+    assert result.summary["finished"] and summary["eval_episodes"] == 2
     assert 0.0 <= summary["p_optimal"] <= 1.0
     assert (run_dir / "figures" / "learning_curve.png").is_file()
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()

@@ -428,7 +428,7 @@ def summarize_outcomes(outcome, length) -> dict:
     low, high = wilson_interval(hits, n)
     optimal_lengths = length[outcome == 1]
     return {
-        "episodes": int(n),
+        "eval_episodes": int(n),  # greedy test episodes, all runs' (not training episodes)
         "p_optimal": hits / n if n else None,
         "p_optimal_ci95": [low, high],
         "p_other": float((outcome == 2).mean()) if n else None,
