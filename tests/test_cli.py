@@ -71,6 +71,17 @@ def test_reproduce_smoke(tmp_path):
             "figures/convergence.png", "figures/greedy_optimal.png"} <= names
     assert (out / "tables" / "table2.csv").read_text().count("\n") == 11
     assert "17.02" in (out / "tables" / "tables.md").read_text()
+    # 3 runs: t intervals that would leave the measures' ranges are cut to them
+    import csv
+    from jaxmarl_lab.experiments.cq_lambda_gridworld import PAPER_LEARNER
+    cap = PAPER_LEARNER["n_episodes"] + 1
+    with open(out / "tables" / "table1.csv") as f:
+        for row in csv.DictReader(f):
+            low, high = float(row["ci95_low"]), float(row["ci95_high"])
+            if row["measure"] == "optimality":
+                assert 1 <= low <= float(row["mean"]) <= high <= cap, row
+            else:
+                assert 14 <= low <= float(row["mean"]) <= high, row
 
 
 def test_list_and_module_entry_point():

@@ -38,6 +38,19 @@ def test_statistics_match_scipy():
     assert low < 0.5 < high and high - low == pytest.approx(0.192, abs=0.002)
 
 
+def test_describe_cuts_its_interval_to_the_values_range():
+    """Episodes to optimality of 4 runs, capped at 101 (never optimal): the t interval
+    [-14.3, 123.3] becomes [1, 101]; the mean and std, and an interval inside, stay."""
+    x = [1.0, 2.0, 101.0, 4.0]
+    t = describe(x)
+    assert t["ci_low"] < 1 and t["ci_high"] > 101
+    cut = describe(x, bounds=(1, 101))
+    assert (cut["ci_low"], cut["ci_high"]) == (1.0, 101.0)
+    assert (cut["mean"], cut["std"]) == (t["mean"], t["std"])
+    assert describe([50.0, 52.0, 51.0], bounds=(1, 101)) == describe([50.0, 52.0, 51.0])
+    assert describe(x, bounds=(None, 101))["ci_low"] == t["ci_low"]
+
+
 def test_wilson_interval_holds_its_proportion_at_the_ends():
     # z = 1.96, n = 6: the upper bound at 0/6 is z^2 / (n + z^2) = 0.3903
     assert wilson_interval(0, 6) == (0.0, pytest.approx(1.96**2 / (6 + 1.96**2), abs=1e-3))

@@ -105,7 +105,11 @@ def _measures(state, window: int) -> dict[str, np.ndarray]:
     lengths = np.asarray(state.lengths)
     return {"opt": convergence.episodes_to_optimality(greedy),
             "near": convergence.near_optimality(lengths, window),
-            "lengths": lengths, "greedy": greedy}
+            "lengths": lengths, "greedy": greedy,
+            # where each measure's values lie: episodes 1 .. n + 1 (n + 1: never optimal),
+            # an episode's steps at least the shortest path's
+            "bounds": {"opt": (1, greedy.shape[-1] + 1),
+                       "near": (state.env.shortest_path_length, None)}}
 
 
 def run(runs: int | None = None, out_root: Path = Path("runs"), quiet: bool = False) -> Path:
@@ -125,7 +129,7 @@ def run(runs: int | None = None, out_root: Path = Path("runs"), quiet: bool = Fa
             res = results[mset]
             for measure, paper_mean, paper_std in (("opt", p_opt, p_opt_sd),
                                                    ("near", p_near, p_near_sd)):
-                d = describe(res[measure][:, robot - 1])
+                d = describe(res[measure][:, robot - 1], bounds=res["bounds"][measure])
                 # optimality's censored runs; near optimality (a mean length) has none
                 never = (int((res["opt"][:, robot - 1] > res["greedy"].shape[-1]).sum())
                          if measure == "opt" else None)

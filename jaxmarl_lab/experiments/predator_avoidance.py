@@ -78,13 +78,13 @@ def _episode_rows(state, learner: str, predators: int) -> list[dict]:
     for e in range(success.shape[1]):
         low, high = wilson_interval(int(success[:, e].sum()), runs)
         linked = wilson_interval(int(connected[:, e].sum()), runs)
-        c = describe(consensus[:, e])  # a share of the prey: its interval clipped to [0, 1]
+        c = describe(consensus[:, e], bounds=(0.0, 1.0))  # a share of the prey
         r = describe(reward[:, e])
         rows.append({"learner": learner, "predators": predators, "episode": e + 1,
                      "runs": runs, "success": float(success[:, e].mean()),
                      "success_ci95_low": low, "success_ci95_high": high,
-                     "consensus_mean": c["mean"], "consensus_ci95_low": max(c["ci_low"], 0.0),
-                     "consensus_ci95_high": min(c["ci_high"], 1.0),
+                     "consensus_mean": c["mean"], "consensus_ci95_low": c["ci_low"],
+                     "consensus_ci95_high": c["ci_high"],
                      "connected": float(connected[:, e].mean()),
                      "connected_ci95_low": linked[0], "connected_ci95_high": linked[1],
                      "global_reward_mean": r["mean"], "global_reward_ci95_low": r["ci_low"],

@@ -8,14 +8,21 @@ import numpy as np
 from scipy import stats
 
 
-def describe(x, confidence: float = 0.95) -> dict:
-    """Mean, sample std and a t confidence interval of the mean."""
+def describe(x, confidence: float = 0.95, bounds: tuple = (None, None)) -> dict:
+    """Mean, sample std and a t confidence interval of the mean; with ``bounds`` (low,
+    high; None: open) the range every value lies in, the interval is cut to it. The mean
+    lies in that range too, so the cut interval covers it whenever the t interval does:
+    a share of a few runs, or episodes censored at a cap, no longer reads below 0 or past
+    the cap."""
     x = np.asarray(x, float)
     n = x.size
     mean = float(x.mean())
     std = float(x.std(ddof=1)) if n > 1 else 0.0
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1) * std / np.sqrt(n)) if n > 1 else 0.0
-    return {"n": n, "mean": mean, "std": std, "ci_low": mean - half, "ci_high": mean + half}
+    low, high = bounds
+    return {"n": n, "mean": mean, "std": std,
+            "ci_low": mean - half if low is None else max(mean - half, float(low)),
+            "ci_high": mean + half if high is None else min(mean + half, float(high))}
 
 
 def describe_seeds(x, confidence: float = 0.95) -> dict:
