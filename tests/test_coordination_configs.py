@@ -61,6 +61,10 @@ def test_reproduce_influence_value_games_smoke(tmp_path):
             "figures/fig6_grid_probability.png", "figures/fig7_grid_path.png"} <= names
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["penalty"]) == 3 * 3 * 6 and len(summary["grid"]) == 5 * 5
+    for row in summary["grid"]:  # 4 runs: path intervals cut to 4 .. 20 steps
+        if row["path_ci95_low"] is not None:
+            assert 4 <= row["path_ci95_low"] <= row["mean_path_centre"] \
+                <= row["path_ci95_high"] <= 20, row
     assert "near to 0.7" in (out / "report.md").read_text() or "near 0.7" in (
         out / "report.md").read_text()
 

@@ -37,6 +37,19 @@ def test_meeting_on_the_centre_in_four_steps_pays_ten_and_ends():
     assert all(s[0] == [0.0, 0.0] for s in steps[:-1])
 
 
+def test_the_fewest_steps_to_the_centre_are_a_real_episode():
+    """Simultaneous moves: 4 (the test above). Alternating: agent 1 moves at steps 0, 2, 4,
+    6 and agent 2 at 1, 3, 5, 7, so both stand on the centre after step 8, not before."""
+    env, _ = make("coordination_grid")
+    assert env.fewest_steps_to_centre == 4
+    alt, ap = make("coordination_grid", moves="alternating")
+    assert alt.fewest_steps_to_centre == 8
+    steps = play(alt, ap, [(N, N), (N, N), (N, N), (N, N), (E, W), (E, W), (E, W), (E, W)])
+    assert [s[2] for s in steps] == [0] * 7 + [1]
+    near, _ = make("coordination_grid", start_1=(3, 2), start_2=(5, 3))
+    assert near.fewest_steps_to_centre == 2
+
+
 def test_meeting_on_the_top_pays_five():
     env, params = make("coordination_grid", k=-6.0)
     steps = play(env, params, [(N, N)] * 4 + [(E, W)] * 2)

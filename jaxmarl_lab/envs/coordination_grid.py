@@ -103,6 +103,16 @@ class CoordinationGrid(Env):
     def action_space(self) -> Discrete:
         return Discrete(5, nan_action=4) if self.allow_stay else Discrete(4)
 
+    @property
+    def fewest_steps_to_centre(self) -> int:
+        """The shortest episode that can end with both agents on the centre: each walks its
+        Manhattan distance d_i to it, both at once, or (alternating) agent 0 at steps 0, 2,
+        ... and agent 1 at 1, 3, ... A bound on every such episode's length."""
+        d0, d1 = (abs(r - self.centre[0]) + abs(c - self.centre[1]) for r, c in self.starts)
+        if self.moves == "alternating":
+            return max(2 * d0 - 1, 2 * d1, 0)
+        return max(d0, d1)
+
     def cell(self, row, col):
         """Observation (flat cell index) of a 1-based (row, col)."""
         return (row - 1) * self.size + (col - 1)

@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxmarl_lab.core.registry import make
 from jaxmarl_lab.experiments.outputs import (output_dir, whole, write_csv,
                                              write_summary_json)
 from jaxmarl_lab.experiments.points import run_points
@@ -95,6 +96,8 @@ def _matrix_rows(game: str, learners, decays, ks, runs: int, seed: int, beta: fl
 def _grid_rows(runs: int, seed: int, quiet: bool = True):
     rows, timings = [], {}
     points = [{"temperature_decay": d} for d in GRID_DECAYS]
+    env, _ = make("coordination_grid", **GRID_ENV)
+    path_range = (env.fewest_steps_to_centre, env.max_steps)  # where every such length lies
     for label, lid, extra in GRID_LEARNERS:
         t0 = time.perf_counter()
         res = run_points(lid, "coordination_grid", GRID_ENV, dict(GRID_LEARNER, **extra),
@@ -103,7 +106,7 @@ def _grid_rows(runs: int, seed: int, quiet: bool = True):
         for i, point in enumerate(points):
             s = summarize_outcomes(res["outcome"][i], res["length"][i])
             lengths = res["length"][i][res["outcome"][i] == 1]
-            d = describe(lengths) if lengths.size else None
+            d = describe(lengths, bounds=path_range) if lengths.size else None
             if lengths.size == 1:  # one run's length: a mean, no interval
                 d |= {"ci_low": None, "ci_high": None}
             train = res["curve"][i].sum((0, 1))
@@ -239,7 +242,8 @@ def _markdown(summary: dict) -> str:
               "Columns (tables/grid.csv): P(3,3) `p_centre` [`ci95_low`, `ci95_high`], the "
               "greedy episode ends with both agents on (3, 3); P(1,3) `p_top`, both on "
               "(1, 3); P(cut) `p_cut`, cut at the step limit with neither; mean path "
-              "`mean_path_centre` [`path_ci95_*`, t interval], in steps, over the greedy "
+              "`mean_path_centre` [`path_ci95_*`, t interval cut to the 4 to 20 steps an "
+              "episode to (3, 3) can take], in steps, over the greedy "
               "episodes that reach (3, 3) (n = `n_reaching_centre`; none: -, one: no "
               "interval); "
               "`train_share_centre`, the share of training episodes that ended on (3, 3).",
