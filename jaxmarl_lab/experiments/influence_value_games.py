@@ -93,11 +93,16 @@ def _matrix_rows(game: str, learners, decays, ks, runs: int, seed: int, beta: fl
     return rows, timings
 
 
+def _path_range() -> tuple[int, int]:
+    """The lengths a grid-game episode that ends on (3, 3) can have, in steps."""
+    env, _ = make("coordination_grid", **GRID_ENV)
+    return env.fewest_steps_to_centre, env.max_steps
+
+
 def _grid_rows(runs: int, seed: int, quiet: bool = True):
     rows, timings = [], {}
     points = [{"temperature_decay": d} for d in GRID_DECAYS]
-    env, _ = make("coordination_grid", **GRID_ENV)
-    path_range = (env.fewest_steps_to_centre, env.max_steps)  # where every such length lies
+    path_range = _path_range()
     for label, lid, extra in GRID_LEARNERS:
         t0 = time.perf_counter()
         res = run_points(lid, "coordination_grid", GRID_ENV, dict(GRID_LEARNER, **extra),
@@ -242,9 +247,9 @@ def _markdown(summary: dict) -> str:
               "Columns (tables/grid.csv): P(3,3) `p_centre` [`ci95_low`, `ci95_high`], the "
               "greedy episode ends with both agents on (3, 3); P(1,3) `p_top`, both on "
               "(1, 3); P(cut) `p_cut`, cut at the step limit with neither; mean path "
-              "`mean_path_centre` [`path_ci95_*`, t interval cut to the 4 to 20 steps an "
-              "episode to (3, 3) can take], in steps, over the greedy "
-              "episodes that reach (3, 3) (n = `n_reaching_centre`; none: -, one: no "
+              "`mean_path_centre` [`path_ci95_*`, t interval cut to the {} to {} steps an "
+              "episode to (3, 3) can take], in steps, over the greedy ".format(*_path_range())
+              + "episodes that reach (3, 3) (n = `n_reaching_centre`; none: -, one: no "
               "interval); "
               "`train_share_centre`, the share of training episodes that ended on (3, 3).",
               "", "| decay | learner | P(3,3) | P(1,3) | P(cut) | mean path to (3,3) |",
