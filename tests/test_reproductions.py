@@ -11,7 +11,6 @@ from jaxmarl_lab.cli import main
 from jaxmarl_lab.experiments import cq_lambda_gridworld as G
 from jaxmarl_lab.experiments.outputs import output_dir, whole, write_summary_json
 from jaxmarl_lab.learners.tabular import human_robot as H
-from jaxmarl_lab.metrics.stats import describe
 
 H1 = next(h for h in G.HYPOTHESES if h[0] == "H1")  # CQ faster than Q: paper p = 2.58e-5
 
@@ -68,5 +67,5 @@ def test_a_file_where_the_outputs_go_is_refused_before_training(tmp_path, capsys
 
 def test_a_rate_interval_stays_in_0_1():
     x = np.asarray([[0.0, 0.0], [1.0, 1.0], [0.0, np.nan]])  # 3 runs' trials
-    stats = H._stage_stats(x, describe, rate=True)
+    stats = H._stage_stats(x, (0.0, 1.0))
     assert 0.0 == stats["ci95_low"] <= stats["mean"] <= stats["ci95_high"] == 1.0

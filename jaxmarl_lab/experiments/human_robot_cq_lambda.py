@@ -79,7 +79,7 @@ def _q_stage(state) -> tuple[dict, np.ndarray, np.ndarray]:
     rewards, times = episode_records(state)
     row = {"stage": "all 25 trials", "trials": rewards.shape[1]}
     for label, x in (("reward", rewards), ("time_s", times)):
-        d = describe(np.nanmean(x, axis=1))
+        d = describe(np.nanmean(x, axis=1), bounds=(0.0, None))  # the bag's: >= 0
         row |= {f"{label}_mean": d["mean"], f"{label}_ci95_low": d["ci_low"],
                 f"{label}_ci95_high": d["ci_high"],
                 f"{label}_trial_std": float(np.nanstd(x, ddof=1))}
@@ -194,7 +194,7 @@ def _heatmap_table(sweep, per_cell: int) -> list[dict]:
     rows = []
     for c, (threshold, skill) in enumerate((t, s) for t in THRESHOLDS for s in SKILLS):
         runs = slice(c * per_cell, (c + 1) * per_cell)
-        final = describe(np.nanmean(rewards[runs, test], axis=1))
+        final = describe(np.nanmean(rewards[runs, test], axis=1), bounds=(0.0, None))
         rows.append({"threshold": threshold, "skill": skill, "runs": per_cell,
                      "testing_reward_mean": final["mean"],
                      "testing_reward_ci95_low": final["ci_low"],

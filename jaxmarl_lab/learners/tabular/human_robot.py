@@ -374,12 +374,14 @@ def trial_records(state: HumanRobotState) -> tuple[np.ndarray, np.ndarray, np.nd
 
 def stage_table(state: HumanRobotState) -> list[dict]:
     """Per stage: reward and time Z(P1) (mean of run means, std over trials), Z(P2)."""
-    from jaxmarl_lab.metrics.stats import describe
-
     rewards, times, intervened = trial_records(state)
-    bounds = np.concatenate([[0], np.cumsum(state.stages)])
+    edges = np.concatenate([[0], np.cumsum(state.stages)])
+    # where each measure's values lie (a reward per item fallen below 0 makes rewards so too)
+    reward_low = 0.0 if (np.asarray(state.inner.env_params.reward_per_item) >= 0).all() else None
+    ranges = {"reward": (reward_low, None), "time_s": (0.0, None),
+              "intervention_rate": (0.0, 1.0)}
     rows = []
-    for name, lo, hi in zip(STAGES, bounds[:-1], bounds[1:]):
+    for name, lo, hi in zip(STAGES, edges[:-1], edges[1:]):
         if hi == lo:
             continue
         ran = np.isfinite(rewards[:, lo:hi])
@@ -387,20 +389,21 @@ def stage_table(state: HumanRobotState) -> list[dict]:
                     ("intervention_rate", np.where(ran, intervened[:, lo:hi], np.nan)))
         rows.append({"stage": name, "trials": int(hi - lo)} | {
             f"{label}_{k}": v for label, x in measures
-            for k, v in _stage_stats(x, describe, label == "intervention_rate").items()})
+            for k, v in _stage_stats(x, ranges[label]).items()})
     return rows
 
 
-def _stage_stats(x: np.ndarray, describe, rate: bool = False) -> dict:
-    """Over the runs that reached the stage (a stopped run may not have). A rate's t
-    interval over few runs can leave [0, 1], where the rate cannot be: it is clipped."""
+def _stage_stats(x: np.ndarray, bounds=(None, None)) -> dict:
+    """Over the runs that reached the stage (a stopped run may not have). The t interval
+    over few runs can leave the measure's range (a rate's [0, 1]): it is cut to
+    ``bounds`` (:func:`jaxmarl_lab.metrics.stats.describe`)."""
+    from jaxmarl_lab.metrics.stats import describe
+
     reached = np.isfinite(x).any(axis=1)
     if not reached.any():
         return {"mean": None, "ci95_low": None, "ci95_high": None, "trial_std": None}
-    d = describe(np.nanmean(x[reached], axis=1))
-    low, high = (max(d["ci_low"], 0.0), min(d["ci_high"], 1.0)) if rate else (d["ci_low"],
-                                                                               d["ci_high"])
-    return {"mean": d["mean"], "ci95_low": low, "ci95_high": high,
+    d = describe(np.nanmean(x[reached], axis=1), bounds=bounds)
+    return {"mean": d["mean"], "ci95_low": d["ci_low"], "ci95_high": d["ci_high"],
             "trial_std": float(np.nanstd(x, ddof=1)) if np.isfinite(x).sum() > 1 else None}
 
 
