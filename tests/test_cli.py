@@ -406,3 +406,28 @@ def test_help_names_what_a_positional_takes_and_the_defaults(line, said, capsys)
     text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
     for fragment in said:
         assert fragment in text, (fragment, text)
+
+
+@pytest.mark.parametrize("width, times", [(80, 1), (100, 2), (160, 2)])
+def test_the_progress_line_fits_the_terminal(monkeypatch, width, times):
+    """At 80 columns every field reads whole (the bar shrinks, the elapsed time goes): with
+    a fixed 40-wide bar rich cut them to "1855…" and "0:00:…"."""
+    import io
+    import re
+    import time
+
+    from rich.console import Console
+
+    from jaxmarl_lab.core import progress
+
+    out = io.StringIO()
+    monkeypatch.setattr(progress, "_console", lambda: Console(
+        width=width, file=out, force_terminal=True, color_system=None))
+    with progress.Progress(192000, "episodes", "gridworld_cq_lambda") as bar:
+        bar.update(1000)
+        time.sleep(0.2)
+        bar.update(18552)
+    line = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", out.getvalue().split("\r")[-1]).strip()
+    assert "…" not in line and len(line) <= width, line
+    assert re.search(r"18552/192000 episodes [\d,]+/s ", line), line
+    assert len(re.findall(r"\d+:\d\d:\d\d", line)) == times, line  # ETA, and elapsed
