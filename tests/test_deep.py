@@ -309,6 +309,24 @@ def test_replay_samples_have_batch_shapes_and_come_from_the_stored_items():
     np.testing.assert_array_equal(batch["obs"][:, 0], 3.0 * batch["action"])
 
 
+
+def test_replay_invalid_items_touch_no_slot_and_sampling_draws_every_stored_item_only():
+    buf = replay.init(5, {"x": jnp.int32(0)})
+    buf = replay.add(buf, {"x": jnp.arange(1, 5)}, jnp.array([True, False, True, True]))
+    # 1, 3, 4 packed into slots 0-2; the invalid 2 is dropped, slots 3 and 4 stay 0
+    np.testing.assert_array_equal(buf.data["x"], [1, 3, 4, 0, 0])
+    drawn = set(np.asarray(replay.sample(buf, jax.random.PRNGKey(1), 256)["x"]).tolist())
+    assert drawn == {1, 3, 4}  # the newest (4) included, the empty slots (0) never
+    full = replay.add(buf, {"x": jnp.arange(5, 7)}, jnp.ones(2, bool))  # [1, 3, 4, 5, 6]
+    drawn = set(np.asarray(replay.sample(full, jax.random.PRNGKey(2), 256)["x"]).tolist())
+    assert drawn == {1, 3, 4, 5, 6}
+
+
+def test_replay_item_bytes_counts_every_element_of_every_leaf():
+    # 3 float32 (12 bytes) + one int32 (4) + one bool (1)
+    example = {"obs": jnp.zeros(3), "action": jnp.int32(0), "terminal": jnp.bool_(False)}
+    assert replay.item_bytes(example) == 17
+
 # -- the shared loop --------------------------------------------------------------------------
 
 @pytest.mark.slow
