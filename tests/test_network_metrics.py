@@ -37,10 +37,16 @@ def test_path_and_complete_graphs_are_connected():
 
 def test_path_needs_enough_squarings():
     # a path of n = 2**k vertices has diameter n - 1, just under the reach 2**k of the
-    # k = ceil(log2 n) squarings: one squaring fewer would leave it in pieces
+    # k = ceil(log2 n) squarings. In index order every vertex but 0 has a lower neighbour,
+    # so any reach finds the one leader; ordered 0 - (n-1) - (n-2) - ... - 1, vertex 1's
+    # only lower vertex is 0, n - 1 links away: one squaring fewer (reach 2**(k-1) < n - 1)
+    # would count 1 as a second leader
     comps = jax.jit(num_components)
     for n in (8, 16, 32):
         assert int(comps(path(n), ones(n))) == 1
+        order = [0, *range(n - 1, 0, -1)]
+        worst = graph(n, list(zip(order[:-1], order[1:])))
+        assert int(comps(worst, ones(n))) == 1, n  # one component
 
 
 def test_components_match_scipy_on_random_graphs_past_one_word():
@@ -105,6 +111,14 @@ def test_neighbour_matrix_boundary_coincidence_and_mask():
     assert neighbour_counts(masked).dtype == jnp.int32
 
 
+def test_self_loops_are_not_neighbours():
+    # adj with its diagonal set: robot i is not its own neighbour (eq. 10: i != j)
+    adj = graph(3, [(0, 1)]) | jnp.eye(3, dtype=bool)
+    np.testing.assert_array_equal(neighbour_counts(adj), [1, 1, 0])
+    # the same link set at both steps, self-loops only now: no topology change
+    np.testing.assert_array_equal(topology_change(graph(3, [(0, 1)]), adj, ones(3)), [0, 0, 0])
+
+
 def test_topology_count_change():
     prev = graph(4, [(0, 1), (0, 2)])
     now = graph(4, [(0, 1), (0, 2), (0, 3), (1, 3)])
@@ -153,6 +167,8 @@ def test_action_measures_skip_inactive_robots():
     assert float(consensus_fraction(actions, act, 4)) == pytest.approx(2 / 3)
     assert float(consensus_fraction(actions, jnp.zeros(5, bool), 4)) == 0.0
     assert int(action_sum(actions, jnp.zeros(5, bool))) == 0
+    one = jnp.array([False, False, False, True, False])
+    assert float(consensus_fraction(actions, one, 4)) == 1.0  # a lone robot agrees with itself
 
 
 def random_episode(key, n):
