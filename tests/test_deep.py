@@ -429,6 +429,72 @@ def test_a_tabular_run_refuses_env_overrides_that_change_its_team(tiny_cfg, tmp_
     assert main(["evaluate", str(tmp_path / "grid"), "num_agents=3"]) == 2
 
 
+
+def test_team_summary_counts_an_episode_won_when_any_robot_reached_the_goal():
+    from jaxmarl_lab.experiments.evaluate import team_summary
+    from jaxmarl_lab.metrics.stats import wilson_interval
+
+    # [runs 2, episodes 2, agents 3]; agent 2 takes part nowhere (its 99 steps and 9s count
+    # for nothing)
+    success = np.array([[[0, 1, 0], [0, 0, 0]], [[1, 1, 0], [1, 0, 0]]], bool)
+    steps = np.array([[[30, 12, 99], [40, 40, 99]], [[8, 10, 99], [20, 25, 99]]])
+    ret = np.array([[[0, 2, 9], [-1, -1, 9]], [[3, 3, 9], [1, 1, 9]]], float)
+    took_part = np.broadcast_to(np.array([True, True, False]), success.shape)
+    team = team_summary(success, steps, ret, took_part)
+    assert team["success_rate"] == 0.75  # 3 of 4 episodes: run 0's first, both of run 1's
+    assert team["success_ci95"] == list(wilson_interval(3.0, 4))  # over all 4 episodes
+    assert team["per_run_success_rate"] == [0.5, 1.0]
+    # won episodes' lengths (the longest robot taking part): 30, 10, 25
+    assert team["mean_steps_to_goal"] == pytest.approx(65 / 3)
+    # per episode the mean over robots taking part: 1, -1, 3, 1
+    assert team["mean_return"] == pytest.approx(1.0)
+    lost = team_summary(np.zeros_like(success), steps, ret, took_part)
+    assert lost["success_rate"] == 0.0 and lost["mean_steps_to_goal"] is None
+
+
+def test_evaluate_scores_each_agent_over_the_episodes_it_took_part_in(tiny_cfg, monkeypatch,
+                                                                       tmp_path):
+    """evaluate's per-agent maths on fixed rollouts (no training: the run's config,
+    checkpoint and rollouts are stand-ins)."""
+    from types import SimpleNamespace
+
+    from jaxmarl_lab.experiments import evaluate as E
+    from jaxmarl_lab.metrics.stats import wilson_interval
+
+    cfg = Resolved(tiny_cfg.data | {"run": tiny_cfg.data["run"] | {"num_runs": 4}})
+    # [runs 4, episodes 2, agents 2]; agent 1 never takes part; agent 0 sits out run 2's
+    # second episode (its return 7 there is not counted) and all of run 3
+    success = np.zeros((4, 2, 2), bool)
+    success[:, :, 0] = [[1, 1], [1, 0], [0, 0], [0, 0]]
+    steps = np.zeros((4, 2, 2), np.int32)
+    steps[:, :, 0] = [[4, 6], [10, 50], [50, 99], [3, 3]]
+    ret = np.zeros((4, 2, 2), np.float32)
+    ret[:, :, 0] = [[1, 1], [1, 0], [0, 7], [5, 5]]
+    active = np.zeros((4, 2, 2), bool)
+    active[:, :, 0] = [[1, 1], [1, 1], [1, 0], [0, 0]]
+    tables = tuple(jnp.asarray(x) for x in (success, steps, ret, active))
+
+    def rollout(learner, state, env, params, key, episodes, max_steps):
+        return tuple(x[state["run"]] for x in tables)
+
+    written = {}
+    monkeypatch.setattr(E, "load_run_config", lambda run_dir: cfg)
+    monkeypatch.setattr(E, "init_states", lambda cfg: {"run": jnp.arange(4)})
+    monkeypatch.setattr(E, "checkpoint", SimpleNamespace(
+        manager=lambda *a: None, restore=lambda mgr, like: (like, {"chunk": 1})))
+    monkeypatch.setattr(E, "read_summary", lambda run_dir: {})
+    monkeypatch.setattr(E, "write_summary", lambda run_dir, u: written.update(u))
+    monkeypatch.setattr(E, "rollout_greedy", rollout)
+    ev = E.evaluate(tmp_path, episodes=2)
+    assert written["evaluation"] == ev and ev["num_runs"] == 4
+    (agent,) = ev["agents"]  # agent 1 took part in no episode: left out
+    assert agent["agent"] == 0
+    assert agent["success_rate"] == pytest.approx(3 / 5)  # 3 of its 5 episodes
+    assert agent["mean_steps_to_goal"] == pytest.approx(20 / 3)  # the won ones: 4, 6, 10
+    assert agent["mean_return"] == pytest.approx(3 / 5)  # 1, 1, 1, 0, 0
+    # over the 3 runs it took part in, run shares 1, 0.5, 0: 1.5 "successes" of 3
+    assert agent["success_ci95_over_runs"] == list(wilson_interval(1.5, 3))
+
 @pytest.mark.slow
 def test_greedy_selection_keeps_the_network_that_scored_best_on_fixed_episodes(tmp_path):
     cfg = small_config("dqn", tmp_path, env={"max_steps": 30},
