@@ -81,6 +81,29 @@ def test_with_no_training_trial_the_first_trial_is_decided_by_eq6(threshold, cal
     assert int(state.inner.episode[0]) > 0 and bool(state.intervened[0]) == called
 
 
+
+def test_the_advisor_keeps_its_trial_and_settings_until_it_ends_then_the_robots_return():
+    learner, state, _ = setup(training_trials=2, collaboration_trials=4, testing_trials=1,
+                              window=2, threshold=0.5, skill=1.0)
+    original, expert = [30.0, 1000.0, 1500.0], [50.0, 1000.0, 1500.0]
+    # two failed trials: L_ave = 0 < 0.5, the skilled human is called for trial 2
+    called = learner._next_trial(state.replace(inner=state.inner.replace(
+        episode=jnp.array([2]))), jnp.bool_(True), TRIAL_U)
+    assert int(called.process) == H.ADVISOR
+    np.testing.assert_allclose(H._settings(called.inner.env_params), expert)
+    # a step inside trial 2 (no trial ended): the advisor still acts, with its settings
+    during = learner._next_trial(called, jnp.bool_(False), TRIAL_U)
+    assert int(during.process) == H.ADVISOR
+    np.testing.assert_allclose(H._settings(during.inner.env_params), expert)
+    # trial 2 succeeds: L_ave over trials 1, 2 = 1 >= 0.5, the robot runs trial 3 with its
+    # own settings again
+    inner = during.inner.replace(episode=jnp.array([3]),
+                                 returns=during.inner.returns.at[0, :3].set(100.0))
+    after = learner._next_trial(during.replace(inner=inner), jnp.bool_(True), TRIAL_U)
+    assert int(after.process) == H.ROBOT and not bool(after.intervened[3])
+    np.testing.assert_allclose(H._settings(after.inner.env_params), original)
+    np.testing.assert_allclose(after.settings[3], original)
+
 def test_the_advisor_suggests_the_expert_setting_when_skilled_and_stays_in_range():
     _, state, _ = setup(skill=1.0)
     keys = jax.random.uniform(jax.random.PRNGKey(3), (4000, 2))
