@@ -322,11 +322,6 @@ def test_replay_invalid_items_touch_no_slot_and_sampling_draws_every_stored_item
     assert drawn == {1, 3, 4, 5, 6}
 
 
-def test_replay_item_bytes_counts_every_element_of_every_leaf():
-    # 3 float32 (12 bytes) + one int32 (4) + one bool (1)
-    example = {"obs": jnp.zeros(3), "action": jnp.int32(0), "terminal": jnp.bool_(False)}
-    assert replay.item_bytes(example) == 17
-
 # -- the shared loop --------------------------------------------------------------------------
 
 @pytest.mark.slow

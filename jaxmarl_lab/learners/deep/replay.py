@@ -59,9 +59,3 @@ def sample(buffer: Replay, key: jax.Array, batch_size: int) -> dict:
     an empty buffer, which the learner never uses: it learns only once ``size`` suffices)."""
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
     return jax.tree.map(lambda d: d[idx], buffer.data)
-
-
-def item_bytes(example: dict) -> int:
-    """Bytes one stored item takes (for the memory-per-run note and the runner's groups)."""
-    return sum(jnp.asarray(x).size * jnp.asarray(x).dtype.itemsize
-               for x in jax.tree.leaves(example))
