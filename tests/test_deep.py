@@ -460,7 +460,7 @@ def test_evaluate_scores_each_agent_over_the_episodes_it_took_part_in(tiny_cfg, 
     # [runs 4, episodes 2, agents 2]; agent 1 never takes part; agent 0 sits out run 2's
     # second episode (its return 7 there is not counted) and all of run 3
     success = np.zeros((4, 2, 2), bool)
-    success[:, :, 0] = [[1, 1], [1, 0], [0, 0], [0, 0]]
+    success[:, :, 0] = [[1, 1], [1, 0], [1, 0], [0, 0]]
     steps = np.zeros((4, 2, 2), np.int32)
     steps[:, :, 0] = [[4, 6], [10, 50], [50, 99], [3, 3]]
     ret = np.zeros((4, 2, 2), np.float32)
@@ -484,11 +484,13 @@ def test_evaluate_scores_each_agent_over_the_episodes_it_took_part_in(tiny_cfg, 
     assert written["evaluation"] == ev and ev["num_runs"] == 4
     (agent,) = ev["agents"]  # agent 1 took part in no episode: left out
     assert agent["agent"] == 0
-    assert agent["success_rate"] == pytest.approx(3 / 5)  # 3 of its 5 episodes
-    assert agent["mean_steps_to_goal"] == pytest.approx(20 / 3)  # the won ones: 4, 6, 10
+    assert agent["success_rate"] == pytest.approx(4 / 5)  # 4 of its 5 episodes
+    assert agent["mean_steps_to_goal"] == pytest.approx(70 / 4)  # the won ones: 4, 6, 10, 50
     assert agent["mean_return"] == pytest.approx(3 / 5)  # 1, 1, 1, 0, 0
-    # over the 3 runs it took part in, run shares 1, 0.5, 0: 1.5 "successes" of 3
-    assert agent["success_ci95_over_runs"] == list(wilson_interval(1.5, 3))
+    # over the 3 runs it took part in, each run's share of the episodes it took part in:
+    # 1, 0.5 and 1 (run 2: 1 of 1, not 1 of 2), 2.5 "successes" of 3
+    assert agent["success_ci95_over_runs"] == list(wilson_interval(2.5, 3))
+
 
 @pytest.mark.slow
 def test_greedy_selection_keeps_the_network_that_scored_best_on_fixed_episodes(tmp_path):

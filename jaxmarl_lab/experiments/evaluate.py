@@ -184,7 +184,9 @@ def evaluate(run_dir: str | Path, episodes: int = 100, max_steps: int | None = N
         s = success[:, :, i][mask]
         # The interval counts runs, not episodes: a deterministic policy in a deterministic
         # env repeats one episode, so episodes of a run are not independent trials.
-        per_run = success[:, :, i].mean(1)[mask.any(1)]
+        # each run's share of the episodes the agent took part in
+        took = mask.sum(1)
+        per_run = ((success[:, :, i] & mask).sum(1) / np.maximum(took, 1))[took > 0]
         low, high = wilson_interval(float(per_run.sum()), int(per_run.size))
         st = steps[:, :, i][mask]
         agents.append({
