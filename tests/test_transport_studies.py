@@ -256,6 +256,8 @@ def test_heatmap_command_reuses_trained_models(tiny, capsys):
      "run.distributed is not allowed in study.learners.DQN"),
     (["heatmap", "scalability", "STUDY", "learner_overrides={TD3: [run.num_processes=2]}"],
      "run.num_processes is not allowed in study.learners.TD3"),
+    (["heatmap", "scalability", "STUDY", "overrides=[run.process_id=0]"],
+     "run.process_id is not allowed in study.learners.DQN"),
 ])
 def test_bad_study_input_is_one_sentence(tmp_path, capsys, args, message):
     path = _write_tiny_study(tmp_path)

@@ -211,8 +211,9 @@ def learner_config(study: StudyConfig, base_dir: Path, label: str) -> dict:
     if env_id != "transport":
         raise ConfigError(f"study.learners.{label} = {str(path)!r} is not allowed: its env.id "
                           f"is {env_id!r}; the studies need 'transport'")
-    given = [key for key in ("distributed",) + PROCESS_SETTINGS
-             if data.get("run", {}).get(key) not in (None, False)]
+    run = data.get("run", {})
+    given = [key for key in ("distributed",) + PROCESS_SETTINGS  # (process_id 0 is given too)
+             if run.get(key) is not None and run.get(key) is not False]
     if given:  # heatmap starts its processes before it reads any learner config
         raise ConfigError(
             f"{', '.join(f'run.{k}' for k in given)} is not allowed in study.learners.{label} "
