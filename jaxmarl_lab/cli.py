@@ -125,8 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="fewer repeats and sizes")
     bench.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     bench.add_argument("--only", metavar="TEXT", help="only the entries whose name has TEXT")
-    bench.add_argument("--scaling", metavar="PNG", help="the scaling curves (against B and "
-                       "team size) instead, plotted to PNG")
+    bench.add_argument("--scaling", metavar="PNG", help="the scaling curves (against B, team "
+                       "size, and the deep learners' runs) instead, plotted to PNG")
 
     ren = sub.add_parser("render", help="draw an env's scripted policy: trajectory and GIF")
     ren.add_argument("env", help="env id (e.g. transport)")

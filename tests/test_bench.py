@@ -214,8 +214,17 @@ def test_quick_entries_are_a_subset_of_the_full_run():
     # the deep learners' shipped configs are timed training too, as train runs them
     shipped = {p.name for p in B.shipped_configs()}
     assert set(B.TRAINED_CONFIGS) <= shipped
-    assert {f"{c} train" for c in B.TRAINED_CONFIGS} <= set(full) - set(quick)
-    assert not any(n.startswith("config ") and n.endswith(" train") for n in full)
+    # ... and that entry times their compile (it builds and compiles the same chunk)
+    assert {f"config {c} train" for c in B.TRAINED_CONFIGS} <= set(full) - set(quick)
+    assert not {f"config {c}" for c in B.TRAINED_CONFIGS} & set(full)
+    assert {f"config {p}" for p in shipped - set(B.TRAINED_CONFIGS)} <= set(full)
+    # the deep learners at 1 run; their 8 and 64 runs are the scaling run's curve
+    deep = [f"{n} train" for n in B.DEEP_TRAIN_CASES]
+    assert [n for n in deep if n in full] == [n for n in deep if ", 1 run " in n]
+    assert "transport dqn, 1 run train" in quick
+    scaling = [n for n, _ in B.scaling_entries(quick=False)]
+    assert [n for n in scaling if n.startswith("scaling runs: ")] == [
+        f"scaling runs: {n}" for n in B.DEEP_TRAIN_CASES]
 
 
 def test_team_cases_build_their_team_and_kernel():
@@ -241,6 +250,16 @@ def test_scaling_plot_and_table_from_rows(tmp_path):
     table = B.scaling_markdown(rows).splitlines()
     assert len(table) == 6 and table[3] == ("| batch | c | 128 | 5 | 1,000 | 900 - 1,100 | "
                                             "2,000 | 0.50 |")
+    trained = {"kind": "train", "curve": "runs", "learner": "dqn", "runs": 8, "agents": 4,
+               "updates_per_s": 4000, "updates_per_s_min": 3000, "updates_per_s_max": 5000,
+               "env_only_env_steps_per_s": 20000, "ratio": 0.05}
+    B.plot_scaling(rows + [dict(trained, runs=1), trained], tmp_path / "r.png")
+    from matplotlib.image import imread
+
+    assert imread(tmp_path / "r.png").shape[1] > imread(tmp_path / "s.png").shape[1]  # a panel
+    table = B.scaling_markdown(rows + [trained]).splitlines()
+    assert len(table) == 10 and table[6] == "" and table[-1] == (
+        "| dqn | 8 | 4,000 | 3,000 - 5,000 | 20,000 | 0.050 |")
     names = [n for n, _ in B.scaling_entries(quick=False)]
     assert sum(n.startswith("scaling n: predator_flocking") for n in names) == 5
     assert sum(n.startswith("scaling n: transport") for n in names) == 5
@@ -272,7 +291,15 @@ def test_a_config_file_is_timed_as_train_runs_it(tmp_path):
         "learner": {"id": "dqn", "num_envs": 2, "steps_per_chunk": 5, "buffer_size": 200,
                     "batch_size": 8, "learning_starts": 1, "hidden": [8]},
         "run": {"num_runs": 2}}))
-    row = B.bench_config_training(path, 1)
+    compiled, row = B.bench_config_training(path, 1)
+    # its compile, as bench_config times it: the states' build, then the chunk's compile
+    assert (compiled["kind"], compiled["case"], compiled["group_size"]) == (
+        "config", "tiny_dqn.yaml", row["group_size"])
+    assert compiled["compile_s"] == row["compile_s"] > 0 and compiled["init_s"] > 0
+    assert compiled["total_s"] == pytest.approx(compiled["init_s"] + compiled["compile_s"],
+                                                abs=2e-3)
+    assert compiled["holds"] == (compiled["total_s"] < 30)
+    assert compiled["peak_rss_mb"] == row["peak_rss_mb"] and "init_s" not in row
     assert row["name"].startswith("tiny_dqn.yaml train, 2 runs x 2 envs x 2")
     assert (row["case"], row["kind"], row["family"], row["target"]) == (
         "tiny_dqn.yaml", "train", "deep", 0.1)

@@ -13,13 +13,15 @@ Five kinds of entry, each printed as it finishes and kept in ``--json FILE``:
   env-only env-steps/s, held to :data:`TRAIN_TARGETS` by learner family.
 * **config** (:func:`bench_config`): compile time of every shipped ``configs/*.yaml``
   (init and chunk), held to :data:`COMPILE_TARGET_S`. :data:`TRAINED_CONFIGS` are also
-  timed training (:func:`bench_config_training`, entries ``NAME.yaml train``): a chunk
-  of the file's own runs, envs and groups beside the env alone, a **train** row.
+  timed training (:func:`bench_config_training`, entries ``config NAME.yaml train``): a
+  chunk of the file's own runs, envs and groups beside the env alone, a **train** row
+  beside the config row, from the same build and compile.
 * **eval** (:func:`bench_scalability_eval`): one scalability evaluation (paper 001,
   Fig. 6) of the shipped DQN model, 5 team sizes x 500 scenarios (``--quick``: 100), held
   to :data:`EVAL_TARGET_S`.
-* **devices** (:func:`bench_devices`, with more than one device): the same env or training
-  call with its batch on one device and split over all of them, interleaved.
+* **devices** (:func:`bench_devices_env`, :func:`bench_devices_training`, with more than
+  one device): the same env or training call with its batch on one device and split over
+  all of them, interleaved.
 
 Figures are agent-steps/s (one robot's step; training: one robot's learning update) and
 env-steps/s, the median of ``repeats`` timed rounds after a warm-up call (which comes after
@@ -32,6 +34,9 @@ where Linux allows it (``/proc/self/clear_refs``), so ``peak_rss_mb`` is the mos
 process held during that entry (its baseline, jax and earlier compiled programs, included:
 an upper bound of what the entry needs alone), with ``rss_before_mb`` beside it; elsewhere
 it is the process's peak so far (``getrusage``).
+
+``--scaling`` runs the curves of :func:`scaling_entries` instead: env throughput against B
+and team size, and the deep learners' training against runs.
 """
 
 from __future__ import annotations
@@ -282,6 +287,7 @@ class TrainCase:
     steps: int = 500
     grouped: bool = True
     quick: bool = True
+    scaling_only: bool = False
 
 
 #: The deep learners' entries: the thesis's task, networks, batch and one episode per run
@@ -289,9 +295,24 @@ class TrainCase:
 #: not copy the buffer; 1e6 x 64 runs would need 16 GB). The warm-up call fills the buffer
 #: past its 100-transition start (25 steps), so every timed step learns. DDPG and TD3 steps
 #: cost about 10x DQN's, so their chunks are shorter (a chunk still takes over a second), and
-#: they have no 64-run entry (45-50 s each, at 0.001-0.002 no news beside 8 runs' 0.002-0.004;
-#: dropped to make room in the full run's 15 minutes for TRAINED_CONFIGS).
+#: they have no 64-run entry (45-50 s each, at 0.001-0.002 no news beside 8 runs' 0.002-0.004).
+#: The full run times each at 1 run; the 8- and 64-run points (about 200 s together, each
+#: a compile of 10-15 s) are the runs curve of ``--scaling`` (``scaling_only``), which keeps
+#: the full run within its 15 minutes.
 DEEP_BENCH_BUFFER = 100_000
+
+#: name -> case of the deep learners' entries (a part of :data:`TRAIN_CASES`), the points
+#: of the scaling run's curve against runs
+DEEP_TRAIN_CASES = {
+    f"transport {algo}, {runs} run{'s' if runs > 1 else ''}": TrainCase(
+        {"id": "transport", "num_agents": 4, "max_agents": 4, "num_cylinders": 0,
+         "action_type": "discrete" if algo in ("dqn", "ddqn") else "continuous"},
+        {"id": algo, "buffer_size": DEEP_BENCH_BUFFER, "learning_starts": 100},
+        runs=runs, steps=steps, grouped=False, quick=(algo, runs) == ("dqn", 1),
+        scaling_only=runs > 1)
+    for algo in ("dqn", "ddqn", "ddpg", "td3")
+    for runs, steps in (((1, 200), (8, 100)) if algo in ("ddpg", "td3")
+                        else ((1, 400), (8, 200), (64, 100)))}
 
 #: name -> case: one entry per learner and env it is shipped with (every registered learner
 #: has one, tests/test_bench.py checks); a new learner family adds its entries here
@@ -341,14 +362,7 @@ TRAIN_CASES = {
     "predator_flocking cooperative_q": TrainCase(
         {"id": "predator_flocking"},
         {"id": "cooperative_q", "n_episodes": 1000, "record_episode": 0}, steps=100),
-    **{f"transport {algo}, {runs} run{'s' if runs > 1 else ''}": TrainCase(
-        {"id": "transport", "num_agents": 4, "max_agents": 4, "num_cylinders": 0,
-         "action_type": "discrete" if algo in ("dqn", "ddqn") else "continuous"},
-        {"id": algo, "buffer_size": DEEP_BENCH_BUFFER, "learning_starts": 100},
-        runs=runs, steps=steps, grouped=False, quick=(algo, runs) == ("dqn", 8))
-       for algo in ("dqn", "ddqn", "ddpg", "td3")
-       for runs, steps in (((1, 200), (8, 100)) if algo in ("ddpg", "td3")
-                           else ((1, 400), (8, 200), (64, 100)))},
+    **DEEP_TRAIN_CASES,
 }
 
 
@@ -406,15 +420,19 @@ def bench_training(name: str, repeats: int, min_seconds: float = 0.0,
     return _end_entry(row, before)
 
 
-def bench_config_training(path: Path, repeats: int, min_seconds: float = 0.0) -> dict:
+def bench_config_training(path: Path, repeats: int, min_seconds: float = 0.0) -> list[dict]:
     """Training throughput of a config file: its runs, envs and chunk (with whatever the
     chunk does besides learning, such as greedy model selection) in the runner's groups,
-    beside its env alone. Not timed: the runner's host work between chunks (metrics line,
-    finite check, checkpoints)."""
+    beside its env alone; and, from the same states and compile, its **config** row (as
+    :func:`bench_config`'s, whose work it would repeat). Not timed: the runner's host work
+    between chunks (metrics line, finite check, checkpoints)."""
     before = _start_entry()
     row = _time_training(load_config(path, ["run.progress=false"]), True, repeats, min_seconds)
     row.update(name=f"{path.name} train, {row.pop('what')}", case=path.name)
-    return _end_entry(row, before)
+    _end_entry(row, before)
+    compiled = _config_row(path, row.pop("init_s"), row["compile_s"], row["group_size"])
+    compiled.update(peak_rss_mb=row["peak_rss_mb"], rss_before_mb=row["rss_before_mb"])
+    return [compiled, row]
 
 
 def _time_training(cfg: Resolved, grouped: bool, repeats: int, min_seconds: float) -> dict:
@@ -425,7 +443,10 @@ def _time_training(cfg: Resolved, grouped: bool, repeats: int, min_seconds: floa
     n, runs = env.num_agents, cfg.run.num_runs
     envs = int(getattr(cfg.learner_options, "num_envs", 1))
     steps = cfg.learner_options.steps_per_chunk
+    t0 = time.perf_counter()
     groups, size = train_groups(cfg, grouped)
+    jax.block_until_ready(groups)
+    init_s = time.perf_counter() - t0
     units = runs * envs * steps * n
     split = len(jax.local_devices()) > 1 and size % len(jax.local_devices()) == 0
     env_only = env_only_job(env, params, json.dumps(cfg.data["env"], sort_keys=True),
@@ -439,6 +460,7 @@ def _time_training(cfg: Resolved, grouped: bool, repeats: int, min_seconds: floa
     row = rate_entry("", units, "updates", c_train, t_train, kind="train", runs=runs,
                      envs=envs, group_size=size, agents=n, family=family)
     row["what"] = f"{runs} runs{each} x {n} ({how})"
+    row["init_s"] = round(init_s, 3)
     row["env_steps_per_s"] = round(row["updates_per_s"] / n)
     env_row = rate_entry("env", units, "agent_steps", c_env, t_env)
     row.update(env_only_env_steps_per_s=round(env_row["agent_steps_per_s"] / n),
@@ -476,13 +498,16 @@ def bench_config(path: Path) -> dict:
     t0 = time.perf_counter()
     jax.jit(chunk_over_runs(cfg.learner_spec.learner),
             donate_argnums=CHUNK_DONATE).lower(*groups[0]).compile()
-    compile_s = time.perf_counter() - t0
+    return _end_entry(_config_row(path, init_s, time.perf_counter() - t0, size), before)
+
+
+def _config_row(path: Path, init_s: float, compile_s: float, group: int) -> dict:
     row = {"name": f"config {path.name}: compile", "kind": "config", "case": path.name,
            "init_s": round(init_s, 3), "compile_s": round(compile_s, 3),
-           "total_s": round(init_s + compile_s, 3), "group_size": size,
+           "total_s": round(init_s + compile_s, 3), "group_size": group,
            "target": COMPILE_TARGET_S}
     row["holds"] = row["total_s"] < COMPILE_TARGET_S
-    return _end_entry(row, before)
+    return row
 
 
 # -- the scalability evaluation -------------------------------------------------------------
@@ -610,8 +635,9 @@ def team_case(env_id: str, n: int) -> EnvCase:
 
 def scaling_entries(quick: bool) -> list[tuple[str, Callable]]:
     """Throughput against B (predator_flocking, 15 robots, and gridworld) and against team
-    size at B = :data:`SCALING_BATCH`, each beside its bare kernel; about 2**20 agent-steps a
-    call (``--quick``: 2**18, and fewer points)."""
+    size at B = :data:`SCALING_BATCH`, each beside its bare kernel, about 2**20 agent-steps a
+    call (``--quick``: 2**18, and fewer points); and the deep learners' training against
+    runs (:data:`DEEP_TRAIN_CASES`, each beside its env alone; ``--quick``: DQN's)."""
     repeats, min_s = (3, 0.05) if quick else (5, 0.2)
     budget = 1 << (18 if quick else 20)
     out = []
@@ -627,6 +653,11 @@ def scaling_entries(quick: bool) -> list[tuple[str, Callable]]:
             out.append((f"scaling n: {env_id}, {n} robots", lambda e=env_id, n=n, s=steps: dict(
                 bench_env(f"{e}, {n} robots", SCALING_BATCH, repeats, min_s, s,
                           team_case(e, n)), curve="team", env=e)))
+    for name, case in DEEP_TRAIN_CASES.items():
+        if not quick or case.learner["id"] == "dqn":
+            out.append((f"scaling runs: {name}", lambda nm=name: dict(
+                bench_training(nm, repeats, min_s), curve="runs",
+                learner=DEEP_TRAIN_CASES[nm].learner["id"])))
     return out
 
 
@@ -637,7 +668,9 @@ def plot_scaling(results: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_b, ax_n) = plt.subplots(1, 2, figsize=(11, 4.2))
+    trained = [r for r in results if r.get("curve") == "runs"]
+    fig, axes = plt.subplots(1, 3 if trained else 2, figsize=(16 if trained else 11, 4.2))
+    ax_b, ax_n = axes[:2]
     for case in dict.fromkeys(r["case"] for r in results if r.get("curve") == "batch"):
         rows = [r for r in results if r.get("curve") == "batch" and r["case"] == case]
         x = [r["batch"] for r in rows]
@@ -656,7 +689,18 @@ def plot_scaling(results: list[dict], path: Path) -> None:
                   color=line.get_color(), label=f"{env_id}: bare kernel")
     ax_n.set(xscale="log", yscale="log", xlabel="robots per team",
              ylabel="agent-steps/s", title=f"throughput against team size (B={SCALING_BATCH})")
-    for ax in (ax_b, ax_n):
+    if trained:
+        ax_r = axes[2]
+        for learner in dict.fromkeys(r["learner"] for r in trained):
+            rows = [r for r in trained if r["learner"] == learner]
+            x = [r["runs"] for r in rows]
+            (line,) = ax_r.plot(x, [r["updates_per_s"] for r in rows], "o-", label=learner)
+            ax_r.plot(x, [r["env_only_env_steps_per_s"] * r["agents"] for r in rows], "--",
+                      color=line.get_color(), label=f"{learner}: env alone")
+        ax_r.set(xscale="log", yscale="log", xlabel="runs (one episode each)",
+                 ylabel="updates/s (env alone: agent-steps/s)",
+                 title="deep training against runs (transport, 4 robots)")
+    for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -666,14 +710,23 @@ def plot_scaling(results: list[dict], path: Path) -> None:
 
 
 def scaling_markdown(results: list[dict]) -> str:
-    """The scaling numbers as a markdown table (for docs/benchmarks.md)."""
+    """The scaling numbers as markdown tables (for docs/benchmarks.md): the env curves, then
+    the deep learners' training against runs."""
     lines = ["| curve | entry | B | robots | agent-steps/s | spread | bare kernel | env / bare |",
              "|---|---|---|---|---|---|---|---|"]
     for r in results:
-        lines.append(f"| {r['curve']} | {r['case']} | {r['batch']} | {r['agents']} | "
-                     f"{r['agent_steps_per_s']:,} | {r['agent_steps_per_s_min']:,} - "
-                     f"{r['agent_steps_per_s_max']:,} | {r['bare_agent_steps_per_s']:,} | "
-                     f"{r['ratio']:.2f} |")
+        if r["curve"] != "runs":
+            lines.append(f"| {r['curve']} | {r['case']} | {r['batch']} | {r['agents']} | "
+                         f"{r['agent_steps_per_s']:,} | {r['agent_steps_per_s_min']:,} - "
+                         f"{r['agent_steps_per_s_max']:,} | {r['bare_agent_steps_per_s']:,} | "
+                         f"{r['ratio']:.2f} |")
+    trained = [r for r in results if r["curve"] == "runs"]
+    if trained:
+        lines += ["", "| learner | runs | updates/s | spread | env-only env-steps/s | "
+                      "training / env-only |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['learner']} | {r['runs']} | {r['updates_per_s']:,} | "
+                  f"{r['updates_per_s_min']:,} - {r['updates_per_s_max']:,} | "
+                  f"{r['env_only_env_steps_per_s']:,} | {r['ratio']:.3f} |" for r in trained]
     return "\n".join(lines)
 
 
@@ -691,7 +744,7 @@ def entries(quick: bool) -> list[tuple[str, Callable]]:
             out.append((f"{name}, B={b}",
                         lambda n=name, b=b: bench_env(n, b, repeats, min_s)))
     for name, case in TRAIN_CASES.items():
-        if case.quick or not quick:
+        if case.quick if quick else not case.scaling_only:
             # --quick: a quarter of the runs, at most 100 steps a chunk
             runs, steps = ((max(1, case.runs // 4), min(case.steps, 100)) if quick
                            else (None, None))
@@ -701,8 +754,11 @@ def entries(quick: bool) -> list[tuple[str, Callable]]:
     out.append(("transport scalability evaluation",
                 lambda: bench_scalability_eval(100 if quick else 500)))
     if not quick:
-        out += [(f"config {p.name}", lambda p=p: bench_config(p)) for p in shipped_configs()]
-        out += [(f"{p.name} train", lambda p=p: bench_config_training(p, repeats, min_s))
+        # a trained config's compile is timed by its training entry, which builds and
+        # compiles the same chunk
+        out += [(f"config {p.name}", lambda p=p: bench_config(p)) for p in shipped_configs()
+                if p.name not in TRAINED_CONFIGS]
+        out += [(f"config {p.name} train", lambda p=p: bench_config_training(p, repeats, min_s))
                 for p in shipped_configs() if p.name in TRAINED_CONFIGS]
     if len(jax.local_devices()) > 1 and not quick:
         out += [(f"devices: {name}, B=4096",
@@ -802,10 +858,13 @@ def run_bench(quick: bool = False, json_path: str | None = None,
     results = []
     for _, thunk in todo:
         t0 = time.perf_counter()
-        r = thunk()
-        r["wall_s"] = round(time.perf_counter() - t0, 1)
-        results.append(r)
-        print(_fmt_row(r), flush=True)
+        rows = thunk()
+        rows = rows if isinstance(rows, list) else [rows]
+        wall = round(time.perf_counter() - t0, 1)
+        for r in rows:  # an entry's rows share its wall time
+            r["wall_s"] = wall
+            results.append(r)
+            print(_fmt_row(r), flush=True)
     if scaling:
         plot_scaling(results, Path(scaling))
         print(scaling_markdown(results))
