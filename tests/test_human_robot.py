@@ -328,3 +328,21 @@ def summary_rows(out):
 
     with open(out / "tables" / "heatmap.csv") as f:
         return list(csv.DictReader(f))
+
+
+def test_the_reproductions_curves_keep_to_each_measures_range(tmp_path, monkeypatch):
+    """Rewards 0 or 1 in every trial are no share: the reward band is cut to the rewards'
+    range (a t interval), the times' to >= 0, the calls' to [0, 1]."""
+    from jaxmarl_lab.experiments import human_robot_cq_lambda as E
+
+    drawn = {}
+    monkeypatch.setattr(E, "learning_curves", lambda panels, path, *a, bounds=None, **k:
+                        drawn.update({path.name: [p.get("bounds", bounds) for p in panels]}))
+    monkeypatch.setattr(E, "heatmaps", lambda *a, **k: None)
+    ranges = H.measure_ranges(config("bag_shaking_human_robot.yaml").build_env()[1])
+    x = np.ones((3, 4))
+    heat = [dict.fromkeys(("collaboration_reward_mean", "testing_reward_mean",
+                           "intervention_rate_mean"), 0.0)] * (len(E.THRESHOLDS) * len(E.SKILLS))
+    E._figures(x, x, x.astype(bool), x, np.array([2, 2]), heat, ranges, tmp_path)
+    assert drawn == {"reward_per_trial.png": [(0.0, None), (0.0, None)],
+                     "time_and_interventions.png": [(0.0, None), (0.0, 1.0)]}

@@ -182,7 +182,8 @@ def run(runs: int | None = None, out_root: Path = Path("runs"), quiet: bool = Fa
         }
         write_summary_json(out / "summary.json", summary)
         (out / "report.md").write_text(_markdown(summary, heat))
-        _figures(cq_rewards, cq_times, cq_called, q_rewards, cq.stages, heat, out / "figures")
+        _figures(cq_rewards, cq_times, cq_called, q_rewards, cq.stages, heat,
+                 measure_ranges(cq.inner.env_params), out / "figures")
     return out
 
 
@@ -209,19 +210,23 @@ def _grid(heat: list[dict], key: str) -> np.ndarray:
     return np.array([r[key] for r in heat]).reshape(len(THRESHOLDS), len(SKILLS))
 
 
-def _figures(cq_rewards, cq_times, cq_called, q_rewards, stages, heat, folder: Path) -> None:
+def _figures(cq_rewards, cq_times, cq_called, q_rewards, stages, heat, ranges: dict,
+             folder: Path) -> None:
+    """The curves' bands keep to each measure's range (``ranges``: :func:`measure_ranges`)."""
     vlines = np.cumsum(stages)[:-1]
     learning_curves(
         [{"title": "CQ(λ) with the simulated human", "curves": [("CQ(λ)", cq_rewards)],
           "vlines": vlines, "vlabels": STAGES},
          {"title": "plain Q(λ)", "curves": [("Q(λ)", q_rewards)]}],
-        folder / "reward_per_trial.png", "reward per trial", xlabel="trial")
+        folder / "reward_per_trial.png", "reward per trial", xlabel="trial",
+        bounds=ranges["reward"])
     learning_curves(
         [{"title": "CQ(λ): trial time Z(P1)", "curves": [("time", cq_times)],
-          "vlines": vlines, "vlabels": STAGES, "ylabel": "trial time (s)"},
+          "vlines": vlines, "vlabels": STAGES, "ylabel": "trial time (s)",
+          "bounds": ranges["time_s"]},
          {"title": "CQ(λ): human called", "curves": [("Z(P2)", cq_called.astype(float))],
           "vlines": vlines, "vlabels": STAGES,
-          "ylabel": "share of runs calling the human"}],
+          "ylabel": "share of runs calling the human", "bounds": ranges["intervention_rate"]}],
         folder / "time_and_interventions.png", "", xlabel="trial", sharey=False)
     heatmaps(
         [{"title": "collaboration-stage reward",
