@@ -7,8 +7,9 @@ one leading run axis on the state: the runner vmaps ``init`` over keys (and trac
 hyperparameters) and ``train_chunk`` over that axis.
 
 Optional members: ``train_chunk_runs`` (:func:`chunk_over_runs`), ``report`` (figures),
-``shared_policy`` (evaluate on another team), ``summary_bounds`` (the ranges of its summary
-numbers, which sweeps cut intervals to).
+``shared_policy`` (evaluate on another team), ``summary_bounds`` (``{name: (low, high)}``,
+where one run's summary numbers lie, keyed by a flattened name's last part; a sweep cuts
+its t intervals to them: ``experiments/sweep.py``, ``metric_bounds``).
 """
 
 from __future__ import annotations

@@ -212,8 +212,7 @@ class CTDE:
     """The shared loop. Subclasses implement the network-specific hooks below."""
 
     unit = "episodes"
-    #: where one run's summary numbers lie, by a flattened name's last part (a sweep cuts
-    #: its t intervals to them: experiments/sweep.py, metric_bounds)
+    #: its summary numbers' ranges (core/learner.py's optional ``summary_bounds``)
     summary_bounds = {"training_success_rate": SHARE, "last_window_success_rate": SHARE}
     options_model: type[DeepOptions] = DeepOptions
     #: ``act`` reads only the shared network, so a model applies to any team size

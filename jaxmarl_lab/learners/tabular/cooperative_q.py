@@ -166,8 +166,7 @@ class CooperativeQ:
     """Eq. 6-9 and Algorithm 1; see the module docstring."""
 
     unit = "episodes"
-    #: where one run's summary numbers lie, by a flattened name's last part (a sweep cuts
-    #: its t intervals to them: experiments/sweep.py, metric_bounds)
+    #: its summary numbers' ranges (core/learner.py's optional ``summary_bounds``)
     summary_bounds = {"success": SHARE, "consensus": SHARE, "connected": SHARE}
 
     def __init__(self, cooperative: bool):

@@ -194,8 +194,7 @@ class CoordinationLearner:
     """Boltzmann-exploring tabular learner of a two-agent game around one :class:`Rule`."""
 
     unit = "episodes"
-    #: where one run's summary numbers lie, by a flattened name's last part (a sweep cuts
-    #: its t intervals to them: experiments/sweep.py, metric_bounds)
+    #: its summary numbers' ranges (core/learner.py's optional ``summary_bounds``)
     summary_bounds = {"p_optimal": SHARE, "p_other": SHARE, "p_cut": SHARE,
                       "mean_length_optimal": NONNEGATIVE}
 

@@ -170,8 +170,7 @@ class HumanRobotCQLambda:
     """The paper's robot and human operator as two CQ(lambda) processes; see the module doc."""
 
     unit = "trials"
-    #: where one run's summary numbers lie, by a flattened name's last part (a sweep cuts
-    #: its t intervals to them: experiments/sweep.py, metric_bounds)
+    #: its summary numbers' ranges (core/learner.py's optional ``summary_bounds``)
     summary_bounds = {"intervention_rate_mean": SHARE, "time_s_mean": NONNEGATIVE}
 
     def __init__(self):

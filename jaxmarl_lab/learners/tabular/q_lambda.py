@@ -316,8 +316,7 @@ class QLambda:
     """Watkins Q(lambda); with collaborators, CQ(lambda). See the module docstring."""
 
     unit = "episodes"
-    #: where one run's summary numbers lie, by a flattened name's last part (a sweep cuts
-    #: its t intervals to them: experiments/sweep.py, metric_bounds)
+    #: its summary numbers' ranges (core/learner.py's optional ``summary_bounds``)
     summary_bounds = {"greedy_optimal_at_end": SHARE, "steps_to_optimality_mean": NONNEGATIVE,
                       "steps_to_near_optimality_mean": NONNEGATIVE,
                       "episodes_completed_mean": NONNEGATIVE}
