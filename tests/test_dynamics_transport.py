@@ -150,6 +150,32 @@ def test_a_failed_robot_does_not_touch_the_walls():
 # -- ray casts ---------------------------------------------------------------------------
 
 
+def test_two_deepest_contacts_are_the_first_two_maxima_in_candidate_order():
+    """Hand cases, then random ones with ties and absent (-inf) contacts against a loop:
+    the deepest candidate (the earlier on a tie) and the deepest of the others."""
+    walls = [(jnp.float32(d), float(k), -float(k)) for k, d in enumerate((0.1, 0.4, 0.4, -1.0))]
+    (d1, x1, y1), (d2, x2, y2) = A._two_deepest(walls)
+    assert (float(d1), float(x1), float(y1), float(d2), float(x2), float(y2)) == pytest.approx(
+        (0.4, 1.0, -1.0, 0.4, 2.0, -2.0))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        k, n = rng.integers(2, 9), 6
+        depth = rng.choice([-np.inf, -0.5, 0.0, 0.25, 0.5], size=(k, n)).astype(np.float32)
+        nx, ny = rng.normal(size=(k, n)).astype(np.float32), rng.normal(size=k)
+        got = A._two_deepest([(jnp.asarray(depth[j]), jnp.asarray(nx[j]), float(ny[j]))
+                              for j in range(k)])
+        for i in range(n):
+            first = int(np.argmax(depth[:, i]))  # numpy's argmax: the first maximum
+            rest = np.where(np.arange(k) == first, -np.inf, depth[:, i])
+            second = int(np.argmax(rest))
+            assert [float(v[i]) for v in got[0]] == [depth[first, i], nx[first, i],
+                                                     np.float32(ny[first])]
+            assert float(got[1][0][i]) == rest[second]
+            if np.isfinite(rest[second]):  # no second contact: its normal is never read
+                assert [float(v[i]) for v in got[1][1:]] == [nx[second, i],
+                                                             np.float32(ny[second])]
+
+
 def test_ray_circle_matches_the_analytic_distance():
     rng = np.random.default_rng(2)
     o = rng.uniform(-1, 1, (500, 2))

@@ -174,15 +174,19 @@ def _candidates(px, py, r, world: World):
 
 def _two_deepest(cands):
     """Elementwise over discs, the deepest and the second-deepest candidate: ``((d1, x1,
-    y1), (d2, x2, y2))`` (one chain of selects, fused with the candidates)."""
-    (b1, x1, y1), (b2, x2, y2) = cands[0], (jnp.full_like(cands[0][0], -jnp.inf), 0.0, 0.0)
-    for d, nx, ny in cands[1:]:
-        first, second = d > b1, d > b2
-        b2, x2, y2 = (jnp.where(first, b1, jnp.where(second, d, b2)),
-                      jnp.where(first, x1, jnp.where(second, nx, x2)),
-                      jnp.where(first, y1, jnp.where(second, ny, y2)))
-        b1, x1, y1 = jnp.where(first, d, b1), jnp.where(first, nx, x1), jnp.where(first, ny, y1)
-    return (b1, x1, y1), (b2, x2, y2)
+    y1), (d2, x2, y2))``, a tie to the earlier candidate. As two argmaxes over the stacked
+    candidates: written as a chain of selects (the same values, bit for bit), XLA's CPU
+    fusion recomputed the chain in many of its consumers at batches of 16-2048 episodes,
+    and the env step cost up to 2.7x more (docs/benchmarks.md, 2026-12-24)."""
+    shape = jnp.broadcast_shapes(*(jnp.shape(c[0]) for c in cands))
+    d, nx, ny = (jnp.stack([jnp.broadcast_to(jnp.asarray(c[k], jnp.float32), shape)
+                            for c in cands], -1) for k in range(3))
+    first = jnp.argmax(d, -1)[..., None]
+    rest = jnp.where(jnp.arange(len(cands)) == first, -jnp.inf, d)
+    second = jnp.argmax(rest, -1)[..., None]
+    pick = lambda a, i: jnp.take_along_axis(a, i, -1)[..., 0]  # noqa: E731
+    return ((pick(d, first), pick(nx, first), pick(ny, first)),
+            (pick(rest, second), pick(nx, second), pick(ny, second)))
 
 
 def penetration(cx, cy, ex, ey, w, body: Body, world: World):
