@@ -174,6 +174,10 @@ def test_two_deepest_contacts_are_the_first_two_maxima_in_candidate_order():
             if np.isfinite(rest[second]):  # no second contact: its normal is never read
                 assert [float(v[i]) for v in got[1][1:]] == [nx[second, i],
                                                              np.float32(ny[second])]
+    with jax.enable_x64(True):  # float64 candidates keep their precision: 1e-12 apart
+        (d1, x1, _), (d2, x2, _) = A._two_deepest([(jnp.asarray(0.1), 1.0, 0.0),
+                                                   (jnp.asarray(0.1 + 1e-12), 2.0, 0.0)])
+        assert d1.dtype == jnp.float64 and (float(x1), float(x2)) == (2.0, 1.0)
 
 
 def test_ray_circle_matches_the_analytic_distance():

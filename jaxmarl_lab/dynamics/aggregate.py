@@ -177,9 +177,11 @@ def _two_deepest(cands):
     y1), (d2, x2, y2))``, a tie to the earlier candidate. As two argmaxes over the stacked
     candidates: written as a chain of selects (the same values, bit for bit), XLA's CPU
     fusion recomputed the chain in many of its consumers at batches of 16-2048 episodes,
-    and the env step cost up to 2.7x more (docs/benchmarks.md, 2026-12-24)."""
+    and the env step cost up to 2.7x more (docs/benchmarks.md, 2026-12-24). The stack keeps
+    the candidates' precision (float64 under ``jax_enable_x64``)."""
     shape = jnp.broadcast_shapes(*(jnp.shape(c[0]) for c in cands))
-    d, nx, ny = (jnp.stack([jnp.broadcast_to(jnp.asarray(c[k], jnp.float32), shape)
+    dtype = jnp.result_type(float, *(v for c in cands for v in c))
+    d, nx, ny = (jnp.stack([jnp.broadcast_to(jnp.asarray(c[k], dtype), shape)
                             for c in cands], -1) for k in range(3))
     first = jnp.argmax(d, -1)[..., None]
     rest = jnp.where(jnp.arange(len(cands)) == first, -jnp.inf, d)
