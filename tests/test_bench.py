@@ -92,7 +92,8 @@ def test_rollouts_advance_the_episodes(make_rollout):
 
 
 def test_bare_kernels_keep_their_state_moving_and_finite():
-    for fn, args in (K.flocking_bare_kernel(5, 3, 4), K.gridworld_bare_kernel(2, 3, 50),
+    for fn, args in (K.flocking_bare_kernel(5, 3, 4), K.flocking_bare_kernel(5, 3, 4, 2),
+                     K.gridworld_bare_kernel(2, 3, 50),
                      K.transport_bare_kernel(4, 2, 3, 4)):
         out = jax.jit(fn)(*args)[0]
         changed = [not np.array_equal(np.asarray(a), np.asarray(b))
@@ -101,6 +102,38 @@ def test_bare_kernels_keep_their_state_moving_and_finite():
         assert any(changed)
         assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(out)
                    if jnp.issubdtype(x.dtype, jnp.floating))
+
+
+def test_nearest_flocking_step_is_the_all_pairs_step_over_the_chosen_neighbours():
+    """With ``k >= n - 1`` the neighbour-limited step is the all-pairs one; with ``k = 1``
+    on a line of three robots (0 m, 10 m, 25 m; r_a = 19.2 m) the middle robot sees only
+    its nearer neighbour (robot 0), so it moves as in a team of robots 0 and 1 alone, and
+    the outer robots, whose one neighbour is robot 1, move as in the whole team."""
+    from jaxmarl_lab.dynamics import flocking as fl
+
+    params = jax.tree.map(jnp.float32, fl.FlockingParams())
+    state = tuple(jax.random.uniform(k, (9, 4), minval=-20, maxval=20)
+                  for k in jax.random.split(jax.random.key(5), 4))
+    for a, b in zip(K.nearest_flocking_step(state, params, 8), K.bare_flocking_step(state,
+                                                                                     params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-4)
+    line = (jnp.array([[0.0], [10.0], [25.0]]), jnp.zeros((3, 1)),
+            jnp.array([[1.0], [-2.0], [0.5]]), jnp.array([[0.0], [1.0], [-1.0]]))
+    one = K.nearest_flocking_step(line, params, 1)
+    whole = K.bare_flocking_step(line, params)
+    pair = K.bare_flocking_step(tuple(a[:2] for a in line), params)
+    for got, everyone, alone in zip(one, whole, pair):
+        np.testing.assert_allclose(np.asarray(got)[[0, 2]], np.asarray(everyone)[[0, 2]],
+                                   rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(got)[1], np.asarray(alone)[1], rtol=1e-6)
+    # robot 1's own all-pairs move does differ: the limit is not a no-op here
+    assert not np.allclose(np.asarray(whole[2])[1], np.asarray(one[2])[1])
+    # two robots at one point are no neighbours of each other: each flies alone
+    same = (jnp.zeros((2, 1)), jnp.zeros((2, 1)), jnp.array([[1.0], [-1.0]]), jnp.zeros((2, 1)))
+    alone = [K.nearest_flocking_step(tuple(a[i:i + 1] for a in same), params, 1)[2]
+             for i in range(2)]
+    np.testing.assert_allclose(np.asarray(K.nearest_flocking_step(same, params, 1)[2]),
+                               np.concatenate([np.asarray(a) for a in alone]), rtol=1e-6)
 
 
 def test_every_learner_has_a_training_case():
@@ -260,9 +293,27 @@ def test_scaling_plot_and_table_from_rows(tmp_path):
     table = B.scaling_markdown(rows + [trained]).splitlines()
     assert len(table) == 10 and table[6] == "" and table[-1] == (
         "| dqn | 8 | 4,000 | 3,000 - 5,000 | 20,000 | 0.050 |")
+    limited = dict(row, kind="kernel", curve="neighbours", agents=200, batch=256, ratio=0.5)
+    table = B.scaling_markdown(rows + [limited, trained]).splitlines()
+    assert table[6:9] == ["", "| robots | B | 6 nearest: agent-steps/s | spread | all pairs | "
+                              "nearest / all pairs |", "|---|---|---|---|---|---|"]
+    assert table[9] == "| 200 | 256 | 1,000 | 900 - 1,100 | 2,000 | 0.50 |"
+    assert len(table) == 14 and table[10] == ""
+    B.plot_scaling(rows + [limited, dict(limited, agents=15)], tmp_path / "n.png")
+    assert (tmp_path / "n.png").read_bytes()[:4] == b"\x89PNG"
     names = [n for n, _ in B.scaling_entries(quick=False)]
     assert sum(n.startswith("scaling n: predator_flocking") for n in names) == 5
     assert sum(n.startswith("scaling n: transport") for n in names) == 5
+    assert [n for n in names if n.startswith("scaling neighbours: ")] == [
+        f"scaling neighbours: predator_flocking kernel, {n} robots" for n in B.NEIGHBOUR_TEAMS]
+    assert B.NEIGHBOUR_TEAMS[-1] == 200  # the env's largest team
+
+
+def test_the_neighbour_limit_entry_times_both_kernels():
+    row = B.bench_neighbour_limit(15, 1, 0.0, 4)
+    assert (row["curve"], row["agents"], row["batch"]) == ("neighbours", 15, B.SCALING_BATCH)
+    assert row["agent_steps_per_s"] > 0 and row["bare_agent_steps_per_s"] > 0
+    assert row["ratio"] > 0 and row["compile_s"] > 0
 
 
 @pytest.mark.slow

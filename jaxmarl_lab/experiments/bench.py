@@ -623,6 +623,10 @@ FLOCK_TEAMS = (2, 5, 15, 50, 100)
 TRANSPORT_TEAMS = (2, 4, 6, 8, 10)
 #: the batch of the team-size curves
 SCALING_BATCH = 256
+#: the neighbour-limited flocking kernel's team sizes (up to the env's 200 robots) and
+#: neighbours: 6, the first shell of an alpha-lattice (r_a = 1.2 d)
+NEIGHBOUR_TEAMS = (15, 50, 100, 200)
+NEIGHBOUR_LIMIT = 6
 
 
 def team_case(env_id: str, n: int) -> EnvCase:
@@ -633,11 +637,32 @@ def team_case(env_id: str, n: int) -> EnvCase:
                    lambda b, s: K.transport_bare_kernel(n, 2, b, s))
 
 
+def bench_neighbour_limit(n: int, repeats: int, min_seconds: float, steps: int) -> dict:
+    """The flocking bare kernel with each robot's :data:`NEIGHBOUR_LIMIT` nearest
+    neighbours (``bench_kernels.nearest_flocking_step``) beside the all-pairs one at B =
+    :data:`SCALING_BATCH`, interleaved: ratio > 1 where the limit pays."""
+    units = SCALING_BATCH * steps * n
+    before = _start_entry()
+    (c_near, c_all), (t_near, t_all) = time_interleaved(
+        [Job.of(K.flocking_bare_kernel(n, SCALING_BATCH, steps, NEIGHBOUR_LIMIT), units),
+         Job.of(K.flocking_bare_kernel(n, SCALING_BATCH, steps), units)], repeats, min_seconds)
+    case = f"predator_flocking kernel, {NEIGHBOUR_LIMIT} nearest"
+    row = rate_entry(f"{case}, {n} robots", units, "agent_steps", c_near, t_near,
+                     kind="kernel", case=case, batch=SCALING_BATCH, steps=steps, agents=n,
+                     curve="neighbours")
+    every = rate_entry("all pairs", units, "agent_steps", c_all, t_all)
+    row.update(bare_agent_steps_per_s=every["agent_steps_per_s"],
+               bare_compile_s=every["compile_s"], ratio=ratio_of(t_near, t_all))
+    return _end_entry(row, before)
+
+
 def scaling_entries(quick: bool) -> list[tuple[str, Callable]]:
     """Throughput against B (predator_flocking, 15 robots, and gridworld) and against team
     size at B = :data:`SCALING_BATCH`, each beside its bare kernel, about 2**20 agent-steps a
-    call (``--quick``: 2**18, and fewer points); and the deep learners' training against
-    runs (:data:`DEEP_TRAIN_CASES`, each beside its env alone; ``--quick``: DQN's)."""
+    call (``--quick``: 2**18, and fewer points); the neighbour-limited flocking kernel
+    beside the all-pairs one against team size (:func:`bench_neighbour_limit`); and the deep
+    learners' training against runs (:data:`DEEP_TRAIN_CASES`, each beside its env alone;
+    ``--quick``: DQN's)."""
     repeats, min_s = (3, 0.05) if quick else (5, 0.2)
     budget = 1 << (18 if quick else 20)
     out = []
@@ -653,6 +678,10 @@ def scaling_entries(quick: bool) -> list[tuple[str, Callable]]:
             out.append((f"scaling n: {env_id}, {n} robots", lambda e=env_id, n=n, s=steps: dict(
                 bench_env(f"{e}, {n} robots", SCALING_BATCH, repeats, min_s, s,
                           team_case(e, n)), curve="team", env=e)))
+    for n in (NEIGHBOUR_TEAMS[::2] if quick else NEIGHBOUR_TEAMS):
+        steps = max(4, min(1000, budget // (SCALING_BATCH * n)))
+        out.append((f"scaling neighbours: predator_flocking kernel, {n} robots",
+                    lambda n=n, s=steps: bench_neighbour_limit(n, repeats, min_s, s)))
     for name, case in DEEP_TRAIN_CASES.items():
         if not quick or case.learner["id"] == "dqn":
             out.append((f"scaling runs: {name}", lambda nm=name: dict(
@@ -687,6 +716,13 @@ def plot_scaling(results: list[dict], path: Path) -> None:
         (line,) = ax_n.plot(x, [r["agent_steps_per_s"] for r in rows], "o-", label=env_id)
         ax_n.plot(x, [r["bare_agent_steps_per_s"] for r in rows], "--",
                   color=line.get_color(), label=f"{env_id}: bare kernel")
+    limited = [r for r in results if r.get("curve") == "neighbours"]
+    if limited:
+        x = [r["agents"] for r in limited]
+        (line,) = ax_n.plot(x, [r["agent_steps_per_s"] for r in limited], "s:",
+                            label=f"flocking kernel, {NEIGHBOUR_LIMIT} nearest")
+        ax_n.plot(x, [r["bare_agent_steps_per_s"] for r in limited], "x:",
+                  color=line.get_color(), label="flocking kernel, all pairs")
     ax_n.set(xscale="log", yscale="log", xlabel="robots per team",
              ylabel="agent-steps/s", title=f"throughput against team size (B={SCALING_BATCH})")
     if trained:
@@ -710,16 +746,23 @@ def plot_scaling(results: list[dict], path: Path) -> None:
 
 
 def scaling_markdown(results: list[dict]) -> str:
-    """The scaling numbers as markdown tables (for docs/benchmarks.md): the env curves, then
-    the deep learners' training against runs."""
+    """The scaling numbers as markdown tables (for docs/benchmarks.md): the env curves, the
+    neighbour-limited flocking kernel, then the deep learners' training against runs."""
     lines = ["| curve | entry | B | robots | agent-steps/s | spread | bare kernel | env / bare |",
              "|---|---|---|---|---|---|---|---|"]
     for r in results:
-        if r["curve"] != "runs":
+        if r["curve"] in ("batch", "team"):
             lines.append(f"| {r['curve']} | {r['case']} | {r['batch']} | {r['agents']} | "
                          f"{r['agent_steps_per_s']:,} | {r['agent_steps_per_s_min']:,} - "
                          f"{r['agent_steps_per_s_max']:,} | {r['bare_agent_steps_per_s']:,} | "
                          f"{r['ratio']:.2f} |")
+    limited = [r for r in results if r["curve"] == "neighbours"]
+    if limited:
+        lines += ["", f"| robots | B | {NEIGHBOUR_LIMIT} nearest: agent-steps/s | spread | "
+                      "all pairs | nearest / all pairs |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['agents']} | {r['batch']} | {r['agent_steps_per_s']:,} | "
+                  f"{r['agent_steps_per_s_min']:,} - {r['agent_steps_per_s_max']:,} | "
+                  f"{r['bare_agent_steps_per_s']:,} | {r['ratio']:.2f} |" for r in limited]
     trained = [r for r in results if r["curve"] == "runs"]
     if trained:
         lines += ["", "| learner | runs | updates/s | spread | env-only env-steps/s | "

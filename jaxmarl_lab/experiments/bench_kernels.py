@@ -140,15 +140,64 @@ def bare_flocking_step(state, params):
     return fl.integrate(px, py, vx, vy, ax + nx, ay + ny, 0.01)
 
 
-def flocking_bare_kernel(num_agents: int, batch: int, steps: int):
-    """:func:`bare_flocking_step` for ``num_agents`` robots starting uniformly in a box of
-    side 60 m (predator_flocking's start), ``steps`` steps of ``batch`` flocks."""
+def nearest_flocking_step(state, params, k: int):
+    """:func:`bare_flocking_step` with each robot's interactions limited to its ``k``
+    nearest neighbours within ``r_a`` (a topological neighbourhood; ties to the lower
+    index), the neighbour-limited variant the scaling run measures against all pairs.
+
+    It still needs every pair's squared distance to find the neighbours (``lax.top_k``
+    over ``[B, n, n]``), then gathers the ``k`` chosen ones, so that the alpha term's
+    transcendental work and the navigation term's local centroid run over ``n k`` pairs
+    instead of ``n^2``. With ``k >= n - 1`` it is the all-pairs step (robots at one point
+    are not neighbours, as in :func:`~jaxmarl_lab.dynamics.flocking.neighbours`)."""
+    from jaxmarl_lab.dynamics import flocking as fl
+
+    px, py, vx, vy = (a.T for a in state)  # [B, n]: top_k works along the last axis
+    dx, dy = px[:, None, :] - px[:, :, None], py[:, None, :] - py[:, :, None]  # p_j - p_i
+    d2 = dx * dx + dy * dy
+    near, idx = jax.lax.top_k(jnp.where((d2 > 0) & (d2 <= params.r_a ** 2), -d2, -jnp.inf),
+                              k)  # [B, n, k]
+    found = jnp.isfinite(near).astype(px.dtype)
+    flat = idx.reshape(idx.shape[0], -1)
+
+    def of_neighbours(a):  # a[b, idx[b, i, m]]
+        return jnp.take_along_axis(a, flat, 1).reshape(idx.shape)
+
+    nbx, nby, nbvx, nbvy = map(of_neighbours, (px, py, vx, vy))
+    ex, ey = nbx - px[..., None], nby - py[..., None]
+    root = jnp.sqrt(1.0 + params.eps * (ex * ex + ey * ey))
+    z = (root - 1.0) / params.eps
+    r_s = fl.sigma_norm(params.r_a ** 2, params.eps)
+    d_s = fl.sigma_norm(params.d ** 2, params.eps)
+    # masked: an empty slot may hold a robot at the same point, which is no neighbour
+    w = fl.bump(z / r_s, params.h_alpha) * found
+    grad = params.c1_alpha * w * fl.phi(z - d_s, params.a, params.b) / root
+    cons = params.c2_alpha * w
+    ax = jnp.sum(grad * ex + cons * (nbvx - vx[..., None]), -1)
+    ay = jnp.sum(grad * ey + cons * (nbvy - vy[..., None]), -1)
+    # the navigation term's local centroid of N_i and i (targets and their speeds 0)
+    count = 1.0 + found.sum(-1)
+    pbx, pby, vbx, vby = ((a + jnp.sum(found * nb, -1)) / count
+                          for a, nb in ((px, nbx), (py, nby), (vx, nbvx), (vy, nbvy)))
+    ux = ax - params.c1_target * px - params.c2_target * vx - params.c1_local * pbx \
+        - params.c2_local * vbx
+    uy = ay - params.c1_target * py - params.c2_target * vy - params.c1_local * pby \
+        - params.c2_local * vby
+    return fl.integrate(*(a.T for a in (px, py, vx, vy, ux, uy)), 0.01)
+
+
+def flocking_bare_kernel(num_agents: int, batch: int, steps: int, nearest: int | None = None):
+    """:func:`bare_flocking_step` (or with ``nearest``, :func:`nearest_flocking_step` of
+    that many neighbours) for ``num_agents`` robots starting uniformly in a box of side
+    60 m (predator_flocking's start), ``steps`` steps of ``batch`` flocks."""
     from jaxmarl_lab.dynamics import flocking as fl
 
     params = jax.tree.map(jnp.float32, fl.FlockingParams())
     start = tuple(jax.random.uniform(k, (num_agents, batch), minval=-30, maxval=30)
                   for k in jax.random.split(jax.random.key(2), 4))
-    return _chained(lambda s: bare_flocking_step(s, params), steps), (start,)
+    if nearest is None:
+        return _chained(lambda s: bare_flocking_step(s, params), steps), (start,)
+    return _chained(lambda s: nearest_flocking_step(s, params, nearest), steps), (start,)
 
 
 # -- transport ---------------------------------------------------------------------------
