@@ -105,35 +105,38 @@ def test_bare_kernels_keep_their_state_moving_and_finite():
 
 
 def test_nearest_flocking_step_is_the_all_pairs_step_over_the_chosen_neighbours():
-    """With ``k >= n - 1`` the neighbour-limited step is the all-pairs one; with ``k = 1``
-    on a line of three robots (0 m, 10 m, 25 m; r_a = 19.2 m) the middle robot sees only
-    its nearer neighbour (robot 0), so it moves as in a team of robots 0 and 1 alone, and
-    the outer robots, whose one neighbour is robot 1, move as in the whole team."""
+    """With ``k >= n - 1`` the neighbour-limited step is the all-pairs one, robots at one
+    point included; with ``k = 1`` on a line of three robots (0 m, 10 m, 25 m; r_a = 19.2
+    m) the middle robot sees only its nearer neighbour (robot 0), so it moves as in a team
+    of robots 0 and 1 alone, and the outer robots, whose one neighbour is robot 1, move as
+    in the whole team. Compared as controls, (v' - v) / dt."""
     from jaxmarl_lab.dynamics import flocking as fl
 
     params = jax.tree.map(jnp.float32, fl.FlockingParams())
-    state = tuple(jax.random.uniform(k, (9, 4), minval=-20, maxval=20)
-                  for k in jax.random.split(jax.random.key(5), 4))
-    for a, b in zip(K.nearest_flocking_step(state, params, 8), K.bare_flocking_step(state,
-                                                                                     params)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-4)
+
+    def control(step, state, *k):
+        new = step(state, params, *k)
+        return np.stack([(np.asarray(new[i]) - np.asarray(state[i])) / 0.01 for i in (2, 3)])
+
+    px, py, vx, vy = (jax.random.uniform(k, (9, 4), minval=-20, maxval=20)
+                      for k in jax.random.split(jax.random.key(5), 4))
+    px, py = px.at[3].set(px[2]), py.at[3].set(py[2])  # robots 2 and 3 at one point
+    state = (px, py, vx, vy)
+    every = control(K.bare_flocking_step, state)
+    for k in (8, 12):  # n - 1, and more than n
+        np.testing.assert_allclose(control(K.nearest_flocking_step, state, k), every,
+                                   rtol=2e-4, atol=2e-3)
+    same = (jnp.zeros((2, 1)), jnp.zeros((2, 1)), jnp.array([[1.0], [-1.0]]), jnp.zeros((2, 1)))
+    np.testing.assert_allclose(control(K.nearest_flocking_step, same, 1),
+                               control(K.bare_flocking_step, same), rtol=1e-5)
     line = (jnp.array([[0.0], [10.0], [25.0]]), jnp.zeros((3, 1)),
             jnp.array([[1.0], [-2.0], [0.5]]), jnp.array([[0.0], [1.0], [-1.0]]))
-    one = K.nearest_flocking_step(line, params, 1)
-    whole = K.bare_flocking_step(line, params)
-    pair = K.bare_flocking_step(tuple(a[:2] for a in line), params)
-    for got, everyone, alone in zip(one, whole, pair):
-        np.testing.assert_allclose(np.asarray(got)[[0, 2]], np.asarray(everyone)[[0, 2]],
-                                   rtol=1e-6)
-        np.testing.assert_allclose(np.asarray(got)[1], np.asarray(alone)[1], rtol=1e-6)
-    # robot 1's own all-pairs move does differ: the limit is not a no-op here
-    assert not np.allclose(np.asarray(whole[2])[1], np.asarray(one[2])[1])
-    # two robots at one point are no neighbours of each other: each flies alone
-    same = (jnp.zeros((2, 1)), jnp.zeros((2, 1)), jnp.array([[1.0], [-1.0]]), jnp.zeros((2, 1)))
-    alone = [K.nearest_flocking_step(tuple(a[i:i + 1] for a in same), params, 1)[2]
-             for i in range(2)]
-    np.testing.assert_allclose(np.asarray(K.nearest_flocking_step(same, params, 1)[2]),
-                               np.concatenate([np.asarray(a) for a in alone]), rtol=1e-6)
+    one = control(K.nearest_flocking_step, line, 1)
+    whole = control(K.bare_flocking_step, line)
+    pair = control(K.bare_flocking_step, tuple(a[:2] for a in line))
+    np.testing.assert_allclose(one[:, [0, 2]], whole[:, [0, 2]], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(one[:, 1], pair[:, 1], rtol=1e-4, atol=1e-3)
+    assert np.abs(one[:, 1] - whole[:, 1]).max() > 0.1  # the limit is no no-op here
 
 
 def test_every_learner_has_a_training_case():
@@ -310,10 +313,12 @@ def test_scaling_plot_and_table_from_rows(tmp_path):
 
 
 def test_the_neighbour_limit_entry_times_both_kernels():
+    """One round: the ratio is the nearest kernel's rate over the all-pairs one's."""
     row = B.bench_neighbour_limit(15, 1, 0.0, 4)
     assert (row["curve"], row["agents"], row["batch"]) == ("neighbours", 15, B.SCALING_BATCH)
-    assert row["agent_steps_per_s"] > 0 and row["bare_agent_steps_per_s"] > 0
-    assert row["ratio"] > 0 and row["compile_s"] > 0
+    assert row["compile_s"] > 0 and row["bare_compile_s"] > 0
+    assert row["ratio"] == pytest.approx(
+        row["agent_steps_per_s"] / row["bare_agent_steps_per_s"], rel=0.01, abs=2e-3)
 
 
 @pytest.mark.slow

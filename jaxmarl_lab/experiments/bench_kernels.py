@@ -148,16 +148,18 @@ def nearest_flocking_step(state, params, k: int):
     It still needs every pair's squared distance to find the neighbours (``lax.top_k``
     over ``[B, n, n]``), then gathers the ``k`` chosen ones, so that the alpha term's
     transcendental work and the navigation term's local centroid run over ``n k`` pairs
-    instead of ``n^2``. With ``k >= n - 1`` it is the all-pairs step (robots at one point
-    are not neighbours, as in :func:`~jaxmarl_lab.dynamics.flocking.neighbours`)."""
+    instead of ``n^2``. With ``k >= n - 1`` it is the all-pairs step, robots at one point
+    included: they share the alpha term's velocity consensus (``alpha_term`` has no mask
+    but the bump) and are not in each other's centroid (``flocking.neighbours``)."""
     from jaxmarl_lab.dynamics import flocking as fl
 
     px, py, vx, vy = (a.T for a in state)  # [B, n]: top_k works along the last axis
+    n = px.shape[-1]
     dx, dy = px[:, None, :] - px[:, :, None], py[:, None, :] - py[:, :, None]  # p_j - p_i
     d2 = dx * dx + dy * dy
-    near, idx = jax.lax.top_k(jnp.where((d2 > 0) & (d2 <= params.r_a ** 2), -d2, -jnp.inf),
-                              k)  # [B, n, k]
-    found = jnp.isfinite(near).astype(px.dtype)
+    other = ~jnp.eye(n, dtype=bool)
+    near, idx = jax.lax.top_k(jnp.where(other & (d2 <= params.r_a ** 2), -d2, -jnp.inf),
+                              min(k, n))  # [B, n, k]
     flat = idx.reshape(idx.shape[0], -1)
 
     def of_neighbours(a):  # a[b, idx[b, i, m]]
@@ -165,19 +167,22 @@ def nearest_flocking_step(state, params, k: int):
 
     nbx, nby, nbvx, nbvy = map(of_neighbours, (px, py, vx, vy))
     ex, ey = nbx - px[..., None], nby - py[..., None]
-    root = jnp.sqrt(1.0 + params.eps * (ex * ex + ey * ey))
+    e2 = ex * ex + ey * ey
+    root = jnp.sqrt(1.0 + params.eps * e2)
     z = (root - 1.0) / params.eps
     r_s = fl.sigma_norm(params.r_a ** 2, params.eps)
     d_s = fl.sigma_norm(params.d ** 2, params.eps)
-    # masked: an empty slot may hold a robot at the same point, which is no neighbour
-    w = fl.bump(z / r_s, params.h_alpha) * found
+    # no mask: an empty slot (-inf) holds the robot itself or one beyond r_a (a robot at
+    # the same point is a candidate), and both weigh 0
+    w = fl.bump(z / r_s, params.h_alpha)
     grad = params.c1_alpha * w * fl.phi(z - d_s, params.a, params.b) / root
     cons = params.c2_alpha * w
     ax = jnp.sum(grad * ex + cons * (nbvx - vx[..., None]), -1)
     ay = jnp.sum(grad * ey + cons * (nbvy - vy[..., None]), -1)
     # the navigation term's local centroid of N_i and i (targets and their speeds 0)
-    count = 1.0 + found.sum(-1)
-    pbx, pby, vbx, vby = ((a + jnp.sum(found * nb, -1)) / count
+    local = (jnp.isfinite(near) & (e2 > 0)).astype(px.dtype)
+    count = 1.0 + local.sum(-1)
+    pbx, pby, vbx, vby = ((a + jnp.sum(local * nb, -1)) / count
                           for a, nb in ((px, nbx), (py, nby), (vx, nbvx), (vy, nbvy)))
     ux = ax - params.c1_target * px - params.c2_target * vx - params.c1_local * pbx \
         - params.c2_local * vbx
