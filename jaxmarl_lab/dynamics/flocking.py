@@ -125,22 +125,31 @@ def phi_beta(z, d_beta, h_beta, form: str = "poly"):
     return bump(z / d_beta, h_beta, form) * (sigma_1(z - d_beta) - 1.0)
 
 
-def alpha_term(px, py, vx, vy, active, params: FlockingParams, form: str = "poly"):
-    """``f^f``: gradient and velocity-consensus terms over the active neighbours.
-
-    The diagonal needs no mask: ``n_ii = 0`` and ``v_i - v_i = 0``."""
-    dx = px[None] - px[:, None]  # [i, j]: p_j - p_i
-    dy = py[None] - py[:, None]
+def alpha_pairs(dx, dy, dvx, dvy, params: FlockingParams, form: str = "poly", weight=None):
+    """Each pair's share of ``f^f``, ``(x, y)``: the gradient term along ``p_j - p_i =
+    (dx, dy)`` and the velocity consensus on ``v_j - v_i = (dvx, dvy)``, scaled by
+    ``weight`` (an in-use mask) where given. Over all pairs (:func:`alpha_term`) or a
+    gathered few (the neighbour-limited bench kernel), so the law is written once."""
     root = jnp.sqrt(1.0 + params.eps * (dx * dx + dy * dy))
     z = (root - 1.0) / params.eps
     r_s = sigma_norm(params.r_a ** 2, params.eps)
     d_s = sigma_norm(params.d ** 2, params.eps)
-    w = bump(z / r_s, params.h_alpha, form) * active[None].astype(px.dtype)
+    w = bump(z / r_s, params.h_alpha, form)
+    if weight is not None:
+        w = w * weight
     grad = params.c1_alpha * w * phi(z - d_s, params.a, params.b) / root
     cons = params.c2_alpha * w
-    ux = jnp.sum(grad * dx + cons * (vx[None] - vx[:, None]), axis=1)
-    uy = jnp.sum(grad * dy + cons * (vy[None] - vy[:, None]), axis=1)
-    return ux, uy
+    return grad * dx + cons * dvx, grad * dy + cons * dvy
+
+
+def alpha_term(px, py, vx, vy, active, params: FlockingParams, form: str = "poly"):
+    """``f^f``: gradient and velocity-consensus terms over the active neighbours.
+
+    The diagonal needs no mask: ``n_ii = 0`` and ``v_i - v_i = 0``."""
+    fx, fy = alpha_pairs(px[None] - px[:, None], py[None] - py[:, None],  # [i, j]: p_j - p_i
+                         vx[None] - vx[:, None], vy[None] - vy[:, None], params, form,
+                         active[None].astype(px.dtype))
+    return jnp.sum(fx, axis=1), jnp.sum(fy, axis=1)
 
 
 def beta_term(px, py, vx, vy, ox, oy, radius, wx, wy, present, d_obstacle, c1, c2,

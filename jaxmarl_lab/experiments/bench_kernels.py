@@ -167,20 +167,12 @@ def nearest_flocking_step(state, params, k: int):
 
     nbx, nby, nbvx, nbvy = map(of_neighbours, (px, py, vx, vy))
     ex, ey = nbx - px[..., None], nby - py[..., None]
-    e2 = ex * ex + ey * ey
-    root = jnp.sqrt(1.0 + params.eps * e2)
-    z = (root - 1.0) / params.eps
-    r_s = fl.sigma_norm(params.r_a ** 2, params.eps)
-    d_s = fl.sigma_norm(params.d ** 2, params.eps)
     # no mask: an empty slot (-inf) holds the robot itself or one beyond r_a (a robot at
     # the same point is a candidate), and both weigh 0
-    w = fl.bump(z / r_s, params.h_alpha)
-    grad = params.c1_alpha * w * fl.phi(z - d_s, params.a, params.b) / root
-    cons = params.c2_alpha * w
-    ax = jnp.sum(grad * ex + cons * (nbvx - vx[..., None]), -1)
-    ay = jnp.sum(grad * ey + cons * (nbvy - vy[..., None]), -1)
+    fx, fy = fl.alpha_pairs(ex, ey, nbvx - vx[..., None], nbvy - vy[..., None], params)
+    ax, ay = fx.sum(-1), fy.sum(-1)
     # the navigation term's local centroid of N_i and i (targets and their speeds 0)
-    local = (jnp.isfinite(near) & (e2 > 0)).astype(px.dtype)
+    local = (jnp.isfinite(near) & (ex * ex + ey * ey > 0)).astype(px.dtype)
     count = 1.0 + local.sum(-1)
     pbx, pby, vbx, vby = ((a + jnp.sum(local * nb, -1)) / count
                           for a, nb in ((px, nbx), (py, nby), (vx, nbvx), (vy, nbvy)))
