@@ -193,10 +193,14 @@ def navigation_term(px, py, vx, vy, tx, ty, tvx, tvy, adjacency, params: Flockin
     local centroid of ``N_i^a`` and ``i`` onto it."""
     w = adjacency.astype(px.dtype)
     count = 1.0 + jnp.sum(w, axis=1)
-    pbx = (px + jnp.sum(w * px[None], axis=1)) / count
-    pby = (py + jnp.sum(w * py[None], axis=1)) / count
-    vbx = (vx + jnp.sum(w * vx[None], axis=1)) / count
-    vby = (vy + jnp.sum(w * vy[None], axis=1)) / count
+    centroid = tuple((a + jnp.sum(w * a[None], axis=1)) / count for a in (px, py, vx, vy))
+    return navigation_pull(px, py, vx, vy, tx, ty, tvx, tvy, centroid, params)
+
+
+def navigation_pull(px, py, vx, vy, tx, ty, tvx, tvy, centroid, params: FlockingParams):
+    """``f^n`` from the local centroid ``(p_b, v_b)`` (x, y, vx, vy) of each robot's
+    neighbourhood and itself, however that neighbourhood was found."""
+    pbx, pby, vbx, vby = centroid
     ux = (-params.c1_target * (px - tx) - params.c2_target * (vx - tvx)
           - params.c1_local * (pbx - tx) - params.c2_local * (vbx - tvx))
     uy = (-params.c1_target * (py - ty) - params.c2_target * (vy - tvy)

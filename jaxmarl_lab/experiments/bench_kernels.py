@@ -10,6 +10,8 @@ never a cached one), ready for :func:`jaxmarl_lab.experiments.bench.time_interle
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -174,13 +176,11 @@ def nearest_flocking_step(state, params, k: int):
     # the navigation term's local centroid of N_i and i (targets and their speeds 0)
     local = (jnp.isfinite(near) & (ex * ex + ey * ey > 0)).astype(px.dtype)
     count = 1.0 + local.sum(-1)
-    pbx, pby, vbx, vby = ((a + jnp.sum(local * nb, -1)) / count
-                          for a, nb in ((px, nbx), (py, nby), (vx, nbvx), (vy, nbvy)))
-    ux = ax - params.c1_target * px - params.c2_target * vx - params.c1_local * pbx \
-        - params.c2_local * vbx
-    uy = ay - params.c1_target * py - params.c2_target * vy - params.c1_local * pby \
-        - params.c2_local * vby
-    return fl.integrate(*(a.T for a in (px, py, vx, vy, ux, uy)), 0.01)
+    centroid = tuple((a + jnp.sum(local * nb, -1)) / count
+                     for a, nb in ((px, nbx), (py, nby), (vx, nbvx), (vy, nbvy)))
+    zero = jnp.zeros_like(px)
+    nx, ny = fl.navigation_pull(px, py, vx, vy, zero, zero, zero, zero, centroid, params)
+    return fl.integrate(*(a.T for a in (px, py, vx, vy, ax + nx, ay + ny)), 0.01)
 
 
 def flocking_bare_kernel(num_agents: int, batch: int, steps: int, nearest: int | None = None):
@@ -192,9 +192,9 @@ def flocking_bare_kernel(num_agents: int, batch: int, steps: int, nearest: int |
     params = jax.tree.map(jnp.float32, fl.FlockingParams())
     start = tuple(jax.random.uniform(k, (num_agents, batch), minval=-30, maxval=30)
                   for k in jax.random.split(jax.random.key(2), 4))
-    if nearest is None:
-        return _chained(lambda s: bare_flocking_step(s, params), steps), (start,)
-    return _chained(lambda s: nearest_flocking_step(s, params, nearest), steps), (start,)
+    step = (functools.partial(bare_flocking_step, params=params) if nearest is None else
+            functools.partial(nearest_flocking_step, params=params, k=nearest))
+    return _chained(step, steps), (start,)
 
 
 # -- transport ---------------------------------------------------------------------------
